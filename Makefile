@@ -1,0 +1,41 @@
+# Two commands for a fresh machine:
+#   make quickstart   install everything, then run the main job
+#   make test         install everything, then lint and run the test suite
+VENV ?= .venv
+PY := $(VENV)/bin/python
+APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: install system-deps test lint quickstart bench clean
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
+	$(PY) -m pip install -q -e '.[sim,dev]'
+	touch $@
+
+install: system-deps $(VENV)/.installed
+
+# Headless MuJoCo rendering needs Mesa's EGL (Debian packages); installed only when missing.
+system-deps:
+	@dpkg -s $(APT_PACKAGES) >/dev/null 2>&1 || { \
+	  echo "installing $(APT_PACKAGES)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $(APT_PACKAGES) >/dev/null; }
+
+lint: install
+	$(PY) -m ruff check src tests benchmarks
+
+test: lint
+	$(PY) -m pytest -q
+
+quickstart: install
+	$(VENV)/bin/act3d quickstart
+
+bench: install
+	$(PY) benchmarks/bench_model.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache
