@@ -1,0 +1,385 @@
+"""The Act3D network: a 3D feature field transformer that detects the next end-effector position
+among coarse-to-fine ghost points and regresses rotation, gripper state and the collision flag.
+
+Pipeline (Act3D paper, section 3): frozen 2D backbone + FPN -> coarse (stride 8) and fine (stride 2)
+visual tokens lifted to 3D -> tokens cross-attend to language -> for each stage, ghost points and a
+persistent query cross-attend to the scene (coarse tokens at stage 0, the fine tokens nearest the
+anchor later) with relative 3D attention -> ghost point scores = dot product with the query ->
+position = best ghost point of the last stage; MLP on the query -> quaternion, gripper, collision.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from .attention import Context, CrossAttentionStack
+from .backbones import build_backbone, build_open_clip_rn50
+from .config import Act3DConfig, ConfigError
+from .fpn import COARSE_STRIDE, FINE_STRIDE, CoarseFineFPN, FineFeatures
+from .ghost_points import clamp_to_box, sample_in_ball, sample_in_box
+from .language import build_text_encoder
+from .lifting import token_positions
+from .rope3d import Rotary3D
+
+CONFIG_NAME = "config.json"
+WEIGHTS_NAME = "model.safetensors"
+
+
+class InputError(ValueError):
+    """A model input is malformed; the message names the input."""
+
+
+@dataclass
+class Act3DInputs:
+    """One batch of observations.
+
+    rgb: (B, n_cam, 3, H, W) float in [0, 1]; xyz: (B, n_cam, 3, H, W) world metres per pixel;
+    valid: (B, n_cam, H, W) bool (pixel has valid depth); H and W multiples of 32.
+    instruction_tokens: (B, L, D) float and instruction_mask: (B, L) bool (True = real token), or None
+    when the model has no language encoder (see :meth:`Act3D.encode_instructions`).
+    ee_position: (B, 3) metres; ee_quat: (B, 4) xyzw unit; gripper_open: (B,) in {0, 1}.
+    """
+
+    rgb: torch.Tensor
+    xyz: torch.Tensor
+    valid: torch.Tensor
+    ee_position: torch.Tensor
+    ee_quat: torch.Tensor
+    gripper_open: torch.Tensor
+    instruction_tokens: torch.Tensor | None = None
+    instruction_mask: torch.Tensor | None = None
+
+    def to(self, device: torch.device | str) -> Act3DInputs:
+        return Act3DInputs(**{k: (v.to(device) if v is not None else None) for k, v in self.__dict__.items()})
+
+    def validate(self, needs_language: bool) -> None:
+        """Raise :class:`InputError` naming the first malformed input."""
+        for name in ("rgb", "xyz", "valid", "ee_position", "ee_quat", "gripper_open"):
+            if not isinstance(getattr(self, name), torch.Tensor):
+                raise InputError(f"{name}: must be a torch.Tensor, got {type(getattr(self, name)).__name__}")
+        if self.rgb.ndim != 5 or self.rgb.shape[2] != 3:
+            raise InputError(f"rgb: expected (B, n_cam, 3, H, W), got {tuple(self.rgb.shape)}")
+        B, n_cam, _, H, W = self.rgb.shape
+        if B == 0 or n_cam == 0:
+            raise InputError(f"rgb: empty batch or no camera, shape {tuple(self.rgb.shape)}")
+        if H % 32 or W % 32:
+            raise InputError(f"rgb: height and width must be multiples of 32, got {H}x{W}")
+        expect = {
+            "xyz": (B, n_cam, 3, H, W),
+            "valid": (B, n_cam, H, W),
+            "ee_position": (B, 3),
+            "ee_quat": (B, 4),
+            "gripper_open": (B,),
+        }
+        for name, shape in expect.items():
+            if tuple(getattr(self, name).shape) != shape:
+                raise InputError(f"{name}: expected shape {shape}, got {tuple(getattr(self, name).shape)}")
+        if self.valid.dtype != torch.bool:
+            raise InputError(f"valid: must be bool, got {self.valid.dtype}")
+        if not torch.isfinite(self.rgb).all():
+            raise InputError("rgb: contains NaN or inf")
+        if self.rgb.min() < 0 or self.rgb.max() > 1:
+            raise InputError("rgb: values must be in [0, 1] (divide uint8 images by 255)")
+        if not torch.isfinite(torch.where(self.valid.unsqueeze(2), self.xyz, 0.0)).all():
+            raise InputError("xyz: NaN or inf at pixels marked valid")
+        empty = ~self.valid.flatten(1).any(dim=1)
+        if empty.any():
+            raise InputError(f"valid: no valid depth pixel in any camera for batch element(s) "
+                             f"{empty.nonzero().flatten().tolist()}")
+        for name in ("ee_position", "ee_quat", "gripper_open"):
+            if not torch.isfinite(getattr(self, name)).all():
+                raise InputError(f"{name}: contains NaN or inf")
+        norms = self.ee_quat.norm(dim=-1)
+        if ((norms - 1).abs() > 1e-2).any():
+            raise InputError(f"ee_quat: must be unit quaternions (xyzw), got norms {norms.tolist()}")
+        if needs_language:
+            if self.instruction_tokens is None or self.instruction_mask is None:
+                raise InputError("instruction_tokens / instruction_mask: required by this model's language encoder")
+            if self.instruction_tokens.ndim != 3 or self.instruction_tokens.shape[0] != B:
+                raise InputError(f"instruction_tokens: expected (B={B}, L, D), got "
+                                 f"{tuple(self.instruction_tokens.shape)}")
+            if tuple(self.instruction_mask.shape) != tuple(self.instruction_tokens.shape[:2]):
+                raise InputError("instruction_mask: must be (B, L) like instruction_tokens")
+            if not self.instruction_mask.any(dim=1).all():
+                raise InputError("instruction_mask: an instruction has no token")
+            if not torch.isfinite(self.instruction_tokens).all():
+                raise InputError("instruction_tokens: contains NaN or inf")
+
+
+@dataclass
+class StageOutput:
+    """One coarse-to-fine stage. ghost_points (B, N, 3) metres; scores (B, N) logits;
+    selected (B, 3): best ghost point; anchor (B, 3) or None: centre of this stage's ball."""
+
+    ghost_points: torch.Tensor
+    scores: torch.Tensor
+    selected: torch.Tensor
+    anchor: torch.Tensor | None
+
+
+@dataclass
+class Act3DOutput:
+    """position (B, 3) metres; quat (B, 4) xyzw unit; gripper_open_logit, ignore_collisions_logit (B,);
+    offset (B, 3) metres or None; stages: per-stage ghost points and scores."""
+
+    position: torch.Tensor
+    quat: torch.Tensor
+    gripper_open_logit: torch.Tensor
+    ignore_collisions_logit: torch.Tensor
+    offset: torch.Tensor | None
+    stages: list[StageOutput] = field(default_factory=list)
+
+
+def _mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(d_in, d_hidden), nn.ReLU(), nn.Linear(d_hidden, d_out))
+
+
+class Act3D(nn.Module):
+    def __init__(self, config: Act3DConfig):
+        super().__init__()
+        config.validate()
+        self.config = config
+        C = config.embedding_dim
+        uses_clip = "clip_rn50" == config.backbone or "clip" == config.language
+        clip_model = build_open_clip_rn50(config.backbone_pretrained, config.backbone_weights) if uses_clip else None
+        self.backbone = build_backbone(config.backbone, config.backbone_pretrained, clip_model)
+        self.text_encoder = build_text_encoder(config.language, config.backbone_pretrained, clip_model)
+        self.fpn = CoarseFineFPN(self.backbone.channels, C)
+        self.relative = config.position_encoding == "relative"
+        self.rotary = Rotary3D(C, config.rope_base, config.position_scale)
+        if not self.relative:
+            self.absolute_position = _mlp(3, C, C)
+        if self.text_encoder is not None:
+            self.language_proj = nn.Linear(self.text_encoder.dim, C)
+            self.language_attention = CrossAttentionStack(C, config.num_heads, config.num_language_layers)
+        self.proprio_embed = _mlp(5, C, C)  # quaternion (4) + gripper open (1); position via encoding
+        self.ghost_embed = nn.Parameter(torch.randn(1, 1, C) * 0.02)
+        self.query_embed = nn.Parameter(torch.randn(1, 1, C) * 0.02)
+        n_modules = 1 if config.weight_tying else config.num_stages
+        L = config.num_attention_layers
+        self.ghost_attention = nn.ModuleList(CrossAttentionStack(C, config.num_heads, L) for _ in range(n_modules))
+        self.query_attention = nn.ModuleList(CrossAttentionStack(C, config.num_heads, L) for _ in range(n_modules))
+        self.action_head = _mlp(C, C, 4 + 1 + 1)  # quaternion, gripper open, ignore collisions
+        if config.regress_offset:
+            self.offset_head = _mlp(C, C, 3)
+        self.register_buffer("workspace_lower", torch.tensor(config.workspace_lower), persistent=False)
+        self.register_buffer("workspace_upper", torch.tensor(config.workspace_upper), persistent=False)
+
+    # ------------------------------------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        return self.query_embed.device
+
+    def encode_instructions(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor] | tuple[None, None]:
+        """Frozen, cached text features: list of B strings -> tokens (B, L, D), mask (B, L)."""
+        if self.text_encoder is None:
+            return None, None
+        tokens, mask = self.text_encoder.encode(instructions)
+        return tokens.to(self.device), mask.to(self.device)
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def num_trainable_parameters(self) -> int:
+        return sum(p.numel() for p in self.trainable_parameters())
+
+    # ------------------------------------------------------------------------------------------
+    def _encode_position(self, features: torch.Tensor, positions: torch.Tensor):
+        """Relative mode: rotary (cos, sin) of positions; absolute mode: add an embedding to features."""
+        if self.relative:
+            return features, self.rotary.angles(positions)
+        return features + self.absolute_position(positions), None
+
+    def _condition_on_language(self, tokens: torch.Tensor, language: Context | None) -> torch.Tensor:
+        if language is None:
+            return tokens
+        return self.language_attention(tokens, None, language)
+
+    def _context(self, tokens, positions, mask, proprio, language: Context | None) -> Context:
+        """Scene context: visual tokens + the proprioception token (positioned) + language (free)."""
+        feats = torch.cat([tokens, proprio[0]], dim=1)
+        pos = torch.cat([positions, proprio[1]], dim=1)
+        mask = torch.cat([mask, torch.ones_like(mask[:, :1])], dim=1)
+        feats, rotation = self._encode_position(feats, pos)
+        if language is None:
+            return Context(feats, rotation, mask)
+        return Context(feats, rotation, mask, language.features, language.mask)
+
+    def _nearest_fine_tokens(self, fine: FineFeatures, fine_pos, fine_valid, anchor, n_cam, K, language):
+        """The K fine tokens nearest ``anchor`` (B, 3): features (B, K, C), positions (B, K, 3), mask."""
+        B = anchor.shape[0]
+        dist = (fine_pos - anchor[:, None]).norm(dim=-1).masked_fill(~fine_valid, float("inf"))
+        K = min(K, dist.shape[1])
+        idx = dist.topk(K, dim=1, largest=False).indices  # (B, K) over n_cam * Hf * Wf
+        hw = fine.shape[2] * fine.shape[3]
+        image = torch.arange(B, device=idx.device)[:, None] * n_cam + idx // hw
+        feats = fine.gather(image, idx % hw)
+        positions = torch.gather(fine_pos, 1, idx[..., None].expand(-1, -1, 3))
+        mask = torch.gather(fine_valid, 1, idx)
+        return self._condition_on_language(feats, language), positions, mask
+
+    def forward(
+        self,
+        inputs: Act3DInputs,
+        target_position: torch.Tensor | None = None,
+        num_ghost_points: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> Act3DOutput:
+        """Predict the next keypose.
+
+        target_position (B, 3): the true position; in training mode with ``anchor_to_ground_truth`` the
+        fine stages are centred on it. num_ghost_points: total over stages (default: the config's
+        training or evaluation count, by ``self.training``). generator: seeds ghost point sampling.
+        """
+        cfg = self.config
+        inputs.validate(needs_language=self.text_encoder is not None)
+        if target_position is not None and tuple(target_position.shape) != (inputs.rgb.shape[0], 3):
+            raise InputError(f"target_position: expected shape ({inputs.rgb.shape[0]}, 3), "
+                             f"got {tuple(target_position.shape)}")
+        B, n_cam, _, H, W = inputs.rgb.shape
+        per_stage = (num_ghost_points or (cfg.num_ghost_points_train if self.training
+                                          else cfg.num_ghost_points_eval)) // cfg.num_stages
+        if per_stage < 1:
+            raise InputError(f"num_ghost_points={num_ghost_points}: needs at least one per stage")
+        lower, upper = self.workspace_lower, self.workspace_upper
+
+        # --- visual tokens lifted to 3D ---
+        images = inputs.rgb.flatten(0, 1).contiguous(memory_format=torch.channels_last)
+        with torch.no_grad() if not any(p.requires_grad for p in self.backbone.parameters()) else nullcontext():
+            feature_maps = self.backbone(images)
+        coarse_map, fine = self.fpn(feature_maps)
+        xyz, valid = inputs.xyz.flatten(0, 1).float(), inputs.valid.flatten(0, 1)
+        coarse_pos, coarse_valid = token_positions(xyz, valid, COARSE_STRIDE)
+        fine_pos, fine_valid = token_positions(xyz, valid, FINE_STRIDE)
+        C = cfg.embedding_dim
+        coarse_tokens = coarse_map.flatten(2).transpose(1, 2).reshape(B, -1, C)
+        coarse_pos = coarse_pos.flatten(2).transpose(1, 2).reshape(B, -1, 3)
+        coarse_valid = coarse_valid.reshape(B, -1)
+        fine_pos = fine_pos.flatten(2).transpose(1, 2).reshape(B, -1, 3)
+        fine_valid = fine_valid.reshape(B, -1)
+        num_fine = cfg.num_fine_tokens or coarse_tokens.shape[1]  # default: as many as coarse tokens
+
+        language = None
+        if self.text_encoder is not None:
+            lang = self.language_proj(inputs.instruction_tokens.float())
+            language = Context(lang, None, inputs.instruction_mask)
+        coarse_tokens = self._condition_on_language(coarse_tokens, language)
+        quat = inputs.ee_quat * torch.where(inputs.ee_quat[:, 3:] < 0, -1.0, 1.0)  # canonical sign
+        proprio_feat = self.proprio_embed(torch.cat([quat, inputs.gripper_open[:, None].float()], -1))
+        proprio = (proprio_feat[:, None], inputs.ee_position[:, None].float())
+        coarse_context = self._context(coarse_tokens, coarse_pos, coarse_valid, proprio, language)
+
+        # --- coarse-to-fine ghost points ---
+        use_truth = self.training and cfg.anchor_to_ground_truth and target_position is not None
+        query = self.query_embed.expand(B, 1, C)
+        stages: list[StageOutput] = []
+        anchor = None
+        fine_cache = None
+        for s in range(cfg.num_stages):
+            if s == 0:
+                ghost = sample_in_box(B, per_stage, lower, upper, generator)
+                context = coarse_context
+                query_pos = None
+            else:
+                anchor = clamp_to_box(target_position.float() if use_truth else stages[-1].selected, lower, upper)
+                ghost = sample_in_ball(anchor, per_stage, cfg.ball_diameters[s - 1], generator)
+                if cfg.fine_context == "global_coarse":
+                    context = coarse_context
+                elif use_truth and fine_cache is not None:  # same anchor every fine stage: reuse
+                    context = fine_cache
+                else:
+                    tokens, pos, mask = self._nearest_fine_tokens(
+                        fine, fine_pos, fine_valid, anchor, n_cam, num_fine, language
+                    )
+                    context = fine_cache = self._context(tokens, pos, mask, proprio, language)
+                query_pos = anchor[:, None]
+            module = 0 if cfg.weight_tying else s
+            ghost_feat, ghost_rot = self._encode_position(self.ghost_embed.expand(B, per_stage, C), ghost)
+            ghost_feat = self.ghost_attention[module](ghost_feat, ghost_rot, context)
+            if query_pos is None:
+                query_in, query_rot = query, None
+            else:
+                query_in, query_rot = self._encode_position(query, query_pos)
+            query = self.query_attention[module](query_in, query_rot, context)
+            scores = (ghost_feat @ query.transpose(1, 2))[..., 0]  # (B, N)
+            best = scores.argmax(dim=1)
+            selected = ghost[torch.arange(B, device=ghost.device), best]
+            stages.append(StageOutput(ghost, scores, selected, anchor))
+            last_ghost_feat = ghost_feat[torch.arange(B, device=ghost.device), best]
+
+        head = self.action_head(query[:, 0])
+        quat_pred = torch.nn.functional.normalize(head[:, :4], dim=-1)
+        position = stages[-1].selected
+        offset = None
+        if cfg.regress_offset:
+            offset = 0.01 * self.offset_head(last_ghost_feat)
+            position = position + offset
+        return Act3DOutput(position, quat_pred, head[:, 4], head[:, 5], offset, stages)
+
+    # ------------------------------------------------------------------------------------------
+    def _saved_state(self) -> dict[str, torch.Tensor]:
+        """Trainable weights and buffers; frozen encoders are rebuilt from their source instead."""
+        frozen = ("backbone.", "text_encoder.") if self.config.backbone != "none" else ("text_encoder.",)
+        return {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items() if not k.startswith(frozen)}
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write ``config.json`` + ``model.safetensors`` into ``directory`` atomically (temp + rename)."""
+        from safetensors.torch import save_file
+
+        directory = Path(directory)
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
+        self.config.save(tmp / CONFIG_NAME)
+        save_file(self._saved_state(), str(tmp / WEIGHTS_NAME), metadata={"format": "pt"})
+        if directory.exists():
+            old = directory.with_name(f".{directory.name}.old")
+            os.replace(directory, old)
+            os.replace(tmp, directory)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, directory)
+        return directory
+
+    @classmethod
+    def from_pretrained(
+        cls, directory: str | Path, config: Act3DConfig | None = None, map_location: str = "cpu"
+    ) -> Act3D:
+        """Load a model saved by :meth:`save_pretrained`. With ``config``, the saved config must match
+        it (except ``extra``); a mismatch raises :class:`ConfigError` naming the fields."""
+        from safetensors.torch import load_file
+
+        directory = Path(directory)
+        for name in (CONFIG_NAME, WEIGHTS_NAME):
+            if not (directory / name).is_file():
+                raise FileNotFoundError(f"{directory / name}: missing (not an Act3D checkpoint directory?)")
+        saved = Act3DConfig.load(directory / CONFIG_NAME)
+        if config is not None:
+            diff = config.differences(saved)
+            if diff:
+                details = ", ".join(f"{k}: checkpoint {getattr(saved, k)!r} vs given {getattr(config, k)!r}"
+                                    for k in diff)
+                raise ConfigError(f"checkpoint {directory} was saved with a different config: {details}")
+        model = cls(saved)
+        state = load_file(str(directory / WEIGHTS_NAME), device=map_location)
+        expected = model._saved_state()
+        missing = sorted(set(expected) - set(state))
+        unexpected = sorted(set(state) - set(expected))
+        if missing or unexpected:
+            raise ConfigError(f"{directory / WEIGHTS_NAME}: weights do not match the config "
+                              f"(missing {missing[:5]}, unexpected {unexpected[:5]})")
+        for k, v in state.items():
+            if v.shape != expected[k].shape:
+                raise ConfigError(f"{directory / WEIGHTS_NAME}: {k} has shape {tuple(v.shape)}, "
+                                  f"config expects {tuple(expected[k].shape)}")
+        model.load_state_dict(state, strict=False)
+        return model.to(map_location)
+
+

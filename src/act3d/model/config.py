@@ -1,0 +1,186 @@
+"""Act3D model configuration: one dataclass, saved as JSON beside the weights.
+
+Every ablation of the paper is a field here (weight tying, relative vs absolute positions, fine stages
+on global coarse features, number of stages, inference ghost points).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+BACKBONES = ("efficientnet_lite0", "clip_rn50", "none")
+LANGUAGE_ENCODERS = ("minilm", "clip", "none")
+POSITION_ENCODINGS = ("relative", "absolute")
+FINE_CONTEXTS = ("local_fine", "global_coarse")
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the field."""
+
+
+@dataclass
+class Act3DConfig:
+    """Hyper-parameters of the Act3D network. Lengths in metres."""
+
+    # --- encoders (frozen) ---
+    backbone: str = "efficientnet_lite0"
+    backbone_pretrained: bool = True  # False: random frozen weights (benchmarks and tests only)
+    backbone_weights: str | None = None  # a local weights file (clip_rn50); None: the usual cache
+    language: str = "minilm"
+    # --- widths ---
+    embedding_dim: int = 60  # C: 60 single-task, 120 multi-task (paper)
+    num_heads: int = 4
+    num_attention_layers: int = 2  # cross-attention layers per module (paper: 2)
+    num_language_layers: int = 2  # visual tokens -> language cross-attention layers
+    # --- 3D positions ---
+    position_encoding: str = "relative"  # "absolute": the paper's ablation (positions added as features)
+    rope_base: float = 10000.0
+    # positions are multiplied by this before the rotary encoding. 1 = raw metres (public code); 50 learns
+    # far faster (tests/test_model_learning.py, README): the fastest wavelength becomes 12.6 cm, not 6.3 m
+    position_scale: float = 50.0
+    # --- coarse-to-fine ghost points ---
+    num_stages: int = 3
+    ball_diameters: tuple[float, ...] = (0.16, 0.04)  # one per stage after the first
+    num_ghost_points_train: int = 1000  # total over stages
+    num_ghost_points_eval: int = 10000  # total over stages
+    num_fine_tokens: int | None = None  # K nearest fine tokens per fine stage; None = coarse token count
+    fine_context: str = "local_fine"  # "global_coarse": fine stages attend to all coarse tokens
+    weight_tying: bool = True  # the same attention modules serve every stage
+    anchor_to_ground_truth: bool = True  # training: centre fine stages on the true position
+    regress_offset: bool = False  # add a regressed offset to the last stage's selected point
+    # --- workspace (set from the data: act3d.data bounds) ---
+    workspace_lower: tuple[float, float, float] = (-0.5, -0.5, 0.0)
+    workspace_upper: tuple[float, float, float] = (0.5, 0.5, 1.0)
+    # --- losses ---
+    target_temperature: float = 0.01  # metres: soft target softmax(-distance / temperature)
+    position_loss_weight: float = 1.0
+    rotation_loss_weight: float = 10.0
+    gripper_loss_weight: float = 1.0
+    collision_loss_weight: float = 1.0
+    extra: dict[str, Any] = field(default_factory=dict)  # free-form notes (e.g. data set, cameras)
+
+    def __post_init__(self) -> None:
+        self.ball_diameters = tuple(float(d) for d in self.ball_diameters)
+        self.workspace_lower = tuple(float(v) for v in self.workspace_lower)
+        self.workspace_upper = tuple(float(v) for v in self.workspace_upper)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the first invalid field."""
+        choices = {
+            "backbone": BACKBONES,
+            "language": LANGUAGE_ENCODERS,
+            "position_encoding": POSITION_ENCODINGS,
+            "fine_context": FINE_CONTEXTS,
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"{name}={getattr(self, name)!r}: must be one of {allowed}")
+        C = self.embedding_dim
+        if C <= 0 or C % 6 != 0:
+            raise ConfigError(f"embedding_dim={C}: must be a positive multiple of 6 (3D rotary encoding)")
+        if self.num_heads <= 0 or C % self.num_heads != 0:
+            raise ConfigError(f"num_heads={self.num_heads}: must divide embedding_dim={C}")
+        for name in ("num_attention_layers", "num_language_layers"):
+            if getattr(self, name) < (1 if name == "num_attention_layers" else 0):
+                raise ConfigError(f"{name}={getattr(self, name)}: too small")
+        if not 1 <= self.num_stages <= 4:
+            raise ConfigError(f"num_stages={self.num_stages}: must be 1 to 4")
+        if len(self.ball_diameters) != self.num_stages - 1:
+            raise ConfigError(
+                f"ball_diameters={self.ball_diameters}: needs {self.num_stages - 1} values "
+                f"(one per stage after the first) for num_stages={self.num_stages}"
+            )
+        if any(d <= 0 for d in self.ball_diameters):
+            raise ConfigError(f"ball_diameters={self.ball_diameters}: must be positive")
+        for name in ("num_ghost_points_train", "num_ghost_points_eval"):
+            if getattr(self, name) < self.num_stages:
+                raise ConfigError(f"{name}={getattr(self, name)}: needs at least one per stage")
+        if self.num_fine_tokens is not None and self.num_fine_tokens < 1:
+            raise ConfigError(f"num_fine_tokens={self.num_fine_tokens}: must be >= 1 or None")
+        if len(self.workspace_lower) != 3 or len(self.workspace_upper) != 3:
+            raise ConfigError("workspace_lower / workspace_upper: need 3 values each")
+        if any(lo >= hi for lo, hi in zip(self.workspace_lower, self.workspace_upper, strict=True)):
+            raise ConfigError(
+                f"workspace_lower={self.workspace_lower} must be below workspace_upper={self.workspace_upper}"
+            )
+        if self.target_temperature <= 0 or self.position_scale <= 0 or self.rope_base <= 1:
+            raise ConfigError("target_temperature, position_scale must be > 0 and rope_base > 1")
+
+    def ghost_points_per_stage(self, training: bool) -> int:
+        total = self.num_ghost_points_train if training else self.num_ghost_points_eval
+        return total // self.num_stages
+
+    # --- serialisation ---
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Act3DConfig:
+        """Build from a dict; unknown keys and wrong types are rejected by name."""
+        if not isinstance(d, dict):
+            raise ConfigError(f"config must be a JSON object, got {type(d).__name__}")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - set(fields))
+        if unknown:
+            raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
+        kwargs = {}
+        for name, value in d.items():
+            kwargs[name] = _check_type(name, fields[name].type, value)
+        return cls(**kwargs)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> Act3DConfig:
+        try:
+            data = json.loads(Path(path).read_text())
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{path}: not valid JSON ({err})") from err
+        return cls.from_dict(data)
+
+    def differences(self, other: Act3DConfig) -> list[str]:
+        """Names of fields that differ from ``other`` (``extra`` is ignored)."""
+        a, b = self.to_dict(), other.to_dict()
+        return [k for k in a if k != "extra" and a[k] != b[k]]
+
+
+def _check_type(name: str, annotation: str, value: Any) -> Any:
+    """Check a JSON value against a field annotation (as a string: ``from __future__`` annotations)."""
+    ann = annotation.replace(" ", "")
+    if value is None:
+        if "None" in ann:
+            return None
+        raise ConfigError(f"{name}: must not be null")
+    base = ann.replace("|None", "")
+    if base.startswith("tuple"):
+        if not isinstance(value, list | tuple) or not all(_is_number(v) for v in value):
+            raise ConfigError(f"{name}={value!r}: must be a list of numbers")
+        return tuple(value)
+    expected = {"str": str, "bool": bool, "int": int, "float": float}.get(base)
+    if expected is bool and not isinstance(value, bool):
+        raise ConfigError(f"{name}={value!r}: must be true or false")
+    if expected is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ConfigError(f"{name}={value!r}: must be an integer")
+    if expected is float:
+        if not _is_number(value):
+            raise ConfigError(f"{name}={value!r}: must be a number")
+        return float(value)
+    if expected is str and not isinstance(value, str):
+        raise ConfigError(f"{name}={value!r}: must be a string")
+    if base.startswith("dict") and not isinstance(value, dict):
+        raise ConfigError(f"{name}={value!r}: must be an object")
+    return value
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)

@@ -1,0 +1,33 @@
+"""Ghost point sampling for coarse-to-fine position search. Vectorised, on the inputs' device, and
+it never loops: stage 0 is uniform in the workspace box; later stages are uniform in a ball around
+an anchor that is first clamped into the workspace (an anchor outside it cannot stall sampling).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def sample_in_box(
+    batch: int, count: int, lower: torch.Tensor, upper: torch.Tensor, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """(batch, count, 3) points uniform in the box [lower, upper] (each (3,) or (batch, 3), metres)."""
+    u = torch.rand(batch, count, 3, generator=generator, device=lower.device, dtype=lower.dtype)
+    lower, upper = lower.expand(batch, 3), upper.expand(batch, 3)
+    return lower[:, None] + u * (upper - lower)[:, None]
+
+
+def sample_in_ball(
+    center: torch.Tensor, count: int, diameter: float, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """(batch, count, 3) points uniform in the ball of ``diameter`` metres around ``center`` (batch, 3)."""
+    batch = center.shape[0]
+    direction = torch.randn(batch, count, 3, generator=generator, device=center.device, dtype=center.dtype)
+    direction = direction / direction.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    radius = torch.rand(batch, count, 1, generator=generator, device=center.device, dtype=center.dtype)
+    return center[:, None] + direction * (0.5 * diameter) * radius.pow(1.0 / 3.0)
+
+
+def clamp_to_box(points: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor) -> torch.Tensor:
+    """Project (..., 3) points onto the box [lower, upper]."""
+    return torch.maximum(torch.minimum(points, upper), lower)

@@ -1,0 +1,23 @@
+"""Lifting 2D feature tokens to 3D: a token's xyz is the mean of the valid pixels' xyz under it."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def token_positions(xyz: torch.Tensor, valid: torch.Tensor, stride: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Average valid pixel positions over non-overlapping ``stride`` x ``stride`` cells.
+
+    Args:
+        xyz: (N, 3, H, W) world metres per pixel. valid: (N, H, W) bool.
+    Returns:
+        positions (N, 3, H/stride, W/stride) metres (0 where no valid pixel);
+        token_valid (N, H/stride, W/stride) bool: at least one valid pixel under the token.
+    """
+    weight = valid.unsqueeze(1).to(xyz.dtype)
+    summed = F.avg_pool2d(torch.where(valid.unsqueeze(1), xyz, 0.0) * 1.0, stride) * stride**2
+    count = F.avg_pool2d(weight, stride) * stride**2
+    token_valid = count[:, 0] > 0.5
+    positions = summed / count.clamp(min=1.0)
+    return positions, token_valid

@@ -1,0 +1,87 @@
+"""Act3D training losses.
+
+- Position, per stage: soft cross-entropy over ghost points with target softmax(-||g - p*|| / T).
+- Rotation: squared error between unit quaternions, sign-invariant: min(|q - q*|^2, |q + q*|^2)
+  (q and -q are the same rotation; the public code ignores this).
+- Gripper open and ignore-collisions: binary cross-entropy on logits.
+- Offset (when regressed): L1 between the final position and the target.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .act3d import Act3DOutput
+from .config import Act3DConfig
+
+
+@dataclass
+class Targets:
+    """position (B, 3) metres; quat (B, 4) xyzw unit; gripper_open, ignore_collisions (B,) in {0, 1}."""
+
+    position: torch.Tensor
+    quat: torch.Tensor
+    gripper_open: torch.Tensor
+    ignore_collisions: torch.Tensor
+
+
+def soft_position_targets(ghost_points: torch.Tensor, target: torch.Tensor, temperature: float) -> torch.Tensor:
+    """ghost_points (B, N, 3), target (B, 3) -> (B, N) probabilities favouring points near the target."""
+    distance = (ghost_points - target[:, None]).norm(dim=-1)
+    return torch.softmax(-distance / temperature, dim=-1)
+
+
+def quaternion_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B, 4), (B, 4) unit quaternions -> (B,) sign-invariant squared error."""
+    plus = (pred - target).pow(2).sum(-1)
+    minus = (pred + target).pow(2).sum(-1)
+    return torch.minimum(plus, minus)
+
+
+def act3d_loss(output: Act3DOutput, targets: Targets, config: Act3DConfig) -> dict[str, torch.Tensor]:
+    """Loss terms (each a scalar) and their weighted sum under ``"total"``."""
+    terms: dict[str, torch.Tensor] = {}
+    position_terms = []
+    for s, stage in enumerate(output.stages):
+        soft = soft_position_targets(stage.ghost_points, targets.position.float(), config.target_temperature)
+        ce = -(soft * F.log_softmax(stage.scores.float(), dim=-1)).sum(-1).mean()
+        terms[f"position_stage{s}"] = ce
+        position_terms.append(ce)
+    terms["position"] = torch.stack(position_terms).sum()
+    terms["rotation"] = quaternion_loss(output.quat.float(), targets.quat.float()).mean()
+    terms["gripper"] = F.binary_cross_entropy_with_logits(
+        output.gripper_open_logit.float(), targets.gripper_open.float()
+    )
+    terms["collision"] = F.binary_cross_entropy_with_logits(
+        output.ignore_collisions_logit.float(), targets.ignore_collisions.float()
+    )
+    total = (
+        config.position_loss_weight * terms["position"]
+        + config.rotation_loss_weight * terms["rotation"]
+        + config.gripper_loss_weight * terms["gripper"]
+        + config.collision_loss_weight * terms["collision"]
+    )
+    if output.offset is not None:
+        terms["offset"] = (output.position.float() - targets.position.float()).abs().sum(-1).mean()
+        total = total + config.position_loss_weight * terms["offset"]
+    terms["total"] = total
+    return terms
+
+
+@torch.no_grad()
+def prediction_errors(output: Act3DOutput, targets: Targets) -> dict[str, torch.Tensor]:
+    """Per-batch diagnostics: position error (m) per stage and final, rotation error (rad), accuracies."""
+    out = {}
+    for s, stage in enumerate(output.stages):
+        out[f"position_error_stage{s}"] = (stage.selected - targets.position).norm(dim=-1).mean()
+    out["position_error"] = (output.position - targets.position).norm(dim=-1).mean()
+    dot = (output.quat * targets.quat).sum(-1).abs().clamp(max=1.0)
+    out["rotation_error"] = (2 * torch.arccos(dot)).mean()
+    out["gripper_accuracy"] = ((output.gripper_open_logit > 0).float() == targets.gripper_open).float().mean()
+    out["collision_accuracy"] = (
+        ((output.ignore_collisions_logit > 0).float() == targets.ignore_collisions).float().mean()
+    )
+    return out

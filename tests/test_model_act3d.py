@@ -1,0 +1,267 @@
+"""The Act3D network: invariants of the method, bad input, checkpoints, configuration."""
+
+import json
+
+import pytest
+import torch
+
+import act3d.model.act3d as act3d_module
+from act3d.model import Act3D, Act3DConfig, Act3DInputs, ConfigError, InputError
+
+B, N_CAM, S = 2, 2, 64
+
+
+def small_config(**overrides) -> Act3DConfig:
+    base = dict(backbone="none", language="none", embedding_dim=24, num_heads=2,
+                num_ghost_points_train=90, num_ghost_points_eval=300,
+                workspace_lower=(-0.4, -0.4, 0.0), workspace_upper=(0.4, 0.4, 0.6))
+    base.update(overrides)
+    return Act3DConfig(**base)
+
+
+def random_inputs(seed=0, language=None) -> Act3DInputs:
+    g = torch.Generator().manual_seed(seed)
+    xyz = torch.rand(B, N_CAM, 3, S, S, generator=g) * 0.6 - 0.3
+    xyz[:, :, 2] += 0.3
+    valid = torch.rand(B, N_CAM, S, S, generator=g) > 0.1
+    q = torch.randn(B, 4, generator=g)
+    tokens, mask = (None, None) if language is None else language
+    return Act3DInputs(
+        rgb=torch.rand(B, N_CAM, 3, S, S, generator=g), xyz=xyz, valid=valid,
+        ee_position=torch.rand(B, 3, generator=g) * 0.2, ee_quat=q / q.norm(dim=-1, keepdim=True),
+        gripper_open=torch.tensor([1.0, 0.0]), instruction_tokens=tokens, instruction_mask=mask,
+    )
+
+
+def translated(inputs: Act3DInputs, t: torch.Tensor) -> Act3DInputs:
+    xyz = inputs.xyz + t.view(1, 1, 3, 1, 1)
+    return Act3DInputs(inputs.rgb, xyz, inputs.valid, inputs.ee_position + t, inputs.ee_quat,
+                       inputs.gripper_open, inputs.instruction_tokens, inputs.instruction_mask)
+
+
+def run(model, inputs, seed=0, **kw):
+    model.eval()
+    with torch.no_grad():
+        return model(inputs, generator=torch.Generator().manual_seed(seed), **kw)
+
+
+def model_with_bounds(model: Act3D, shift: torch.Tensor) -> Act3D:
+    cfg = Act3DConfig.from_dict({
+        **model.config.to_dict(),
+        "workspace_lower": (torch.tensor(model.config.workspace_lower) + shift).tolist(),
+        "workspace_upper": (torch.tensor(model.config.workspace_upper) + shift).tolist(),
+    })
+    other = Act3D(cfg)
+    other.load_state_dict(model.state_dict())
+    return other
+
+
+@pytest.fixture(scope="module")
+def minilm_model():
+    torch.manual_seed(0)
+    return Act3D(small_config(language="minilm"))
+
+
+def test_translating_the_scene_translates_the_prediction(minilm_model):
+    model = minilm_model
+    inputs = random_inputs(language=model.encode_instructions(["open the top drawer", "push the red button"]))
+    t = torch.tensor([0.31, -0.22, 0.13])
+    out = run(model, inputs)
+    out_t = run(model_with_bounds(model, t), translated(inputs, t))
+    for s, (a, b) in enumerate(zip(out.stages, out_t.stages, strict=True)):
+        assert torch.allclose(a.ghost_points + t, b.ghost_points, atol=1e-5), f"stage {s} ghost points"
+        assert torch.allclose(a.scores, b.scores, atol=1e-3, rtol=1e-3), f"stage {s} scores"
+    assert torch.allclose(out.position + t, out_t.position, atol=1e-5)
+    assert torch.allclose(out.quat, out_t.quat, atol=1e-4)
+
+
+def test_absolute_position_ablation_is_not_translation_equivariant():
+    torch.manual_seed(0)
+    model = Act3D(small_config(position_encoding="absolute"))
+    inputs = random_inputs()
+    t = torch.tensor([0.31, -0.22, 0.13])
+    a = run(model, inputs).stages[0].scores
+    b = run(model_with_bounds(model, t), translated(inputs, t)).stages[0].scores
+    assert (a - b).abs().max() > 1e-2
+
+
+def test_a_ghost_points_score_does_not_depend_on_the_other_ghost_points(monkeypatch):
+    torch.manual_seed(0)
+    model = Act3D(small_config(num_stages=1, ball_diameters=()))
+    g = torch.Generator().manual_seed(3)
+    lo, hi = model.workspace_lower, model.workspace_upper
+    fixed = lo + torch.rand(B, 50, 3, generator=g) * (hi - lo)
+    extra = lo + torch.rand(B, 250, 3, generator=g) * (hi - lo)
+    inputs = random_inputs()
+    monkeypatch.setattr(act3d_module, "sample_in_box", lambda *a, **k: fixed)
+    alone = run(model, inputs, num_ghost_points=50).stages[0].scores
+    monkeypatch.setattr(act3d_module, "sample_in_box", lambda *a, **k: torch.cat([extra, fixed], dim=1))
+    crowd = run(model, inputs, num_ghost_points=300).stages[0].scores[:, 250:]
+    assert torch.allclose(alone, crowd, atol=1e-5)
+
+
+def test_training_uses_ground_truth_anchor_and_eval_uses_selection():
+    torch.manual_seed(0)
+    model = Act3D(small_config())
+    inputs = random_inputs()
+    target = torch.tensor([[0.1, 0.1, 0.2], [-0.2, 0.0, 0.1]])
+    model.train()
+    out = model(inputs, target_position=target)
+    assert all(torch.allclose(s.anchor, target) for s in out.stages[1:])
+    assert out.stages[0].ghost_points.shape == (B, 30, 3)  # 90 training points over 3 stages
+    ev = run(model, inputs, target_position=target)
+    assert torch.allclose(ev.stages[1].anchor, ev.stages[0].selected)
+    assert ev.stages[0].ghost_points.shape == (B, 100, 3)
+    # the last stage's points lie within its 4 cm ball
+    r = (ev.stages[2].ghost_points - ev.stages[2].anchor[:, None]).norm(dim=-1)
+    assert r.max() <= 0.02 + 1e-6
+
+
+def test_anchor_outside_workspace_is_clamped_not_hanging():
+    torch.manual_seed(0)
+    model = Act3D(small_config())
+    model.train()
+    far = torch.tensor([[5.0, 5.0, 5.0], [-9.0, 0.0, 0.0]])
+    out = model(random_inputs(), target_position=far)
+    hi = model.workspace_upper
+    assert torch.allclose(out.stages[1].anchor[0], hi)
+
+
+def test_ablation_switches_build_and_run():
+    torch.manual_seed(0)
+    for overrides in (dict(weight_tying=False), dict(fine_context="global_coarse"),
+                      dict(num_stages=2, ball_diameters=(0.16,)), dict(regress_offset=True),
+                      dict(num_stages=4, ball_diameters=(0.16, 0.04, 0.01), num_ghost_points_eval=400)):
+        model = Act3D(small_config(**overrides))
+        out = run(model, random_inputs())
+        assert len(out.stages) == model.config.num_stages
+        assert out.position.shape == (B, 3) and torch.allclose(out.quat.norm(dim=-1), torch.ones(B))
+    untied = Act3D(small_config(weight_tying=False))
+    tied = Act3D(small_config())
+    assert untied.num_trainable_parameters() > tied.num_trainable_parameters()
+
+
+BAD_INPUTS = {
+    "rgb shape": (lambda x: setattr(x, "rgb", x.rgb[:, :, :2]), "rgb"),
+    "rgb range": (lambda x: setattr(x, "rgb", x.rgb * 255), "rgb"),
+    "rgb nan": (lambda x: x.rgb.__setitem__((0, 0, 0, 0, 0), float("nan")), "rgb"),
+    "xyz nan": (lambda x: (x.xyz.__setitem__((0, 0, 0, 0, 0), float("nan")),
+                           x.valid.__setitem__((0, 0, 0, 0), True)), "xyz"),
+    "xyz shape": (lambda x: setattr(x, "xyz", x.xyz[:, :1]), "xyz"),
+    "valid dtype": (lambda x: setattr(x, "valid", x.valid.float()), "valid"),
+    "all invalid depth": (lambda x: x.valid.__setitem__(1, False), "valid"),
+    "quat not unit": (lambda x: setattr(x, "ee_quat", x.ee_quat * 2), "ee_quat"),
+    "gripper shape": (lambda x: setattr(x, "gripper_open", x.gripper_open[:, None]), "gripper_open"),
+    "ee inf": (lambda x: x.ee_position.__setitem__((0, 0), float("inf")), "ee_position"),
+    "size not /32": (lambda x: (setattr(x, "rgb", x.rgb[..., :48, :48]), setattr(x, "xyz", x.xyz[..., :48, :48]),
+                                setattr(x, "valid", x.valid[..., :48, :48])), "multiples of 32"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_input_is_rejected_with_its_name(case):
+    model = Act3D(small_config())
+    inputs = random_inputs()
+    mutate, name = BAD_INPUTS[case]
+    mutate(inputs)
+    with pytest.raises(InputError, match=name):
+        run(model, inputs)
+
+
+def test_language_inputs_are_required_and_checked(minilm_model):
+    model = minilm_model
+    with pytest.raises(InputError, match="instruction_tokens"):
+        run(model, random_inputs())
+    with pytest.raises(ValueError, match="empty batch"):
+        model.encode_instructions([])
+    with pytest.raises(ValueError, match=r"instructions\[1\]"):
+        model.encode_instructions(["push the button", "  "])
+    tokens, mask = model.encode_instructions(["go", "open the middle drawer slowly"])
+    assert mask[0].sum() < mask[1].sum() and (tokens[0][~mask[0]] == 0).all()
+    assert "go" in model.text_encoder._cache
+
+
+def test_checkpoint_round_trip_gives_identical_outputs(tmp_path, minilm_model):
+    model = minilm_model
+    inputs = random_inputs(language=model.encode_instructions(["stack two blocks", "stack three blocks"]))
+    before = run(model, inputs)
+    model.save_pretrained(tmp_path / "ckpt")
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == ["config.json", "model.safetensors"]
+    loaded = Act3D.from_pretrained(tmp_path / "ckpt")
+    after = run(loaded, inputs)
+    assert torch.equal(before.position, after.position)
+    assert torch.equal(before.quat, after.quat)
+    for a, b in zip(before.stages, after.stages, strict=True):
+        assert torch.equal(a.scores, b.scores)
+    # saving again over the same directory replaces it cleanly
+    model.save_pretrained(tmp_path / "ckpt")
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt"]
+
+
+def test_checkpoint_with_mismatched_config_names_the_field(tmp_path):
+    model = Act3D(small_config())
+    model.save_pretrained(tmp_path / "m")
+    with pytest.raises(ConfigError, match="embedding_dim"):
+        Act3D.from_pretrained(tmp_path / "m", config=small_config(embedding_dim=36))
+    cfg = json.loads((tmp_path / "m" / "config.json").read_text())
+    cfg["num_ghost_points_evals"] = 3
+    (tmp_path / "m" / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ConfigError, match="num_ghost_points_evals"):
+        Act3D.from_pretrained(tmp_path / "m")
+    with pytest.raises(FileNotFoundError, match="not an Act3D checkpoint"):
+        Act3D.from_pretrained(tmp_path)
+    (tmp_path / "m" / "model.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match="model.safetensors"):
+        Act3D.from_pretrained(tmp_path / "m")
+
+
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("backbone", "resnet", "backbone"),
+        ("embedding_dim", 50, "embedding_dim"),
+        ("num_heads", 5, "num_heads"),
+        ("num_stages", 3, "ball_diameters"),
+        ("workspace_upper", (0.4, -0.5, 0.6), "workspace_lower"),
+        ("num_ghost_points_train", 2, "num_ghost_points_train"),
+    ],
+)
+def test_invalid_config_names_the_field(field, value, message):
+    overrides = {field: value}
+    if field == "num_stages":
+        overrides["ball_diameters"] = (0.16,)
+    with pytest.raises(ConfigError, match=message):
+        small_config(**overrides)
+
+
+def test_config_json_types_are_checked():
+    d = small_config().to_dict()
+    with pytest.raises(ConfigError, match="weight_tying"):
+        Act3DConfig.from_dict({**d, "weight_tying": "yes"})
+    with pytest.raises(ConfigError, match="embedding_dim"):
+        Act3DConfig.from_dict({**d, "embedding_dim": 24.5})
+    assert Act3DConfig.from_dict(d) == small_config()
+
+
+def test_clip_weights_missing_offline_fails_fast_with_alternatives(monkeypatch, tmp_path):
+    import time
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    monkeypatch.setenv("HF_HOME", str(tmp_path))
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    start = time.time()
+    with pytest.raises(FileNotFoundError, match="efficientnet_lite0") as err:
+        Act3D(small_config(backbone="clip_rn50"))
+    assert "backbone_weights" in str(err.value)
+    assert time.time() - start < 10
+    with pytest.raises(FileNotFoundError, match="backbone_weights"):
+        Act3D(small_config(backbone="clip_rn50", backbone_weights=str(tmp_path / "nope.bin")))
+
+
+def test_clip_backbone_and_text_share_one_model():
+    model = Act3D(small_config(backbone="clip_rn50", language="clip", backbone_pretrained=False))
+    assert model.backbone.trunk is model.text_encoder.clip.visual
+    tokens, mask = model.encode_instructions(["put the ring on the peg"])
+    assert tokens.shape[-1] == 1024 and 5 < mask.sum() < 20
+    assert all(not p.requires_grad for p in model.backbone.parameters())
+    assert model.num_trainable_parameters() < 600_000
