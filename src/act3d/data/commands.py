@@ -1,0 +1,94 @@
+"""``act3d data`` subcommands: inspect, validate, import-rlbench."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("data", help="inspect, validate and import demonstration files")
+    sub = parser.add_subparsers(dest="data_command", metavar="SUBCOMMAND", required=True)
+
+    p = sub.add_parser("inspect", help="print tasks, variations, demos, keyposes and workspace bounds")
+    p.add_argument("file", help="demo file (.hdf5)")
+    p.add_argument(
+        "--margin", type=float, default=0.04, help="workspace-bounds margin in metres (default 0.04)"
+    )
+    p.set_defaults(func=_inspect)
+
+    p = sub.add_parser("validate", help="check a demo file; one line per problem, exit code 1 if any")
+    p.add_argument("file", help="demo file (.hdf5)")
+    p.set_defaults(func=_validate)
+
+    p = sub.add_parser("import-rlbench", help="convert RLBench episode folders into a demo file (appends)")
+    p.add_argument("src", help="RLBench folder: a task, variation, episodes or single-episode folder")
+    p.add_argument("dst", help="demo file to create or append to")
+    p.add_argument("--cameras", nargs="+", help="cameras to import (default: every camera found)")
+    p.add_argument("--task", help="task name (default: inferred from <task>/variation<N>/episodes/...)")
+    p.add_argument(
+        "--all-frames", action="store_true", help="store every step's images (default: step 0 and keyposes)"
+    )
+    p.add_argument(
+        "--velocity-threshold", type=float, default=0.1, help="keypose joint-speed threshold, rad/s"
+    )
+    p.add_argument("--cooldown", type=int, default=4, help="steps between velocity keyposes")
+    p.set_defaults(func=_import_rlbench)
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from collections import defaultdict
+
+    from act3d.data.bounds import compute_bounds
+    from act3d.data.store import DemoReader
+
+    with DemoReader(args.file) as reader:
+        print(f"{args.file}: {len(reader)} demos, tasks: {', '.join(reader.tasks()) or '-'}")
+        variations: dict[str, set[int]] = defaultdict(set)
+        for name, view in zip(reader.names, reader, strict=True):
+            variations[view.task].add(view.variation)
+            cams = ", ".join(f"{c} {view.image_size(c)[1]}x{view.image_size(c)[0]}" for c in view.cameras)
+            print(
+                f"  {name}: task {view.task} variation {view.variation}, {view.num_steps} steps, "
+                f"{view.num_frames} frames [{cams}], keyposes {view.keypose_indices.tolist()}, "
+                f"instruction {view.instructions[0]!r}"
+            )
+        for task, vs in sorted(variations.items()):
+            print(f"  task {task}: variations {sorted(vs)}")
+        if len(reader):
+            bounds = compute_bounds(reader, margin=args.margin)
+            lo, hi = _fmt(bounds.lower), _fmt(bounds.upper)
+            print(f"workspace bounds (margin {args.margin} m): lower {lo} upper {hi}")
+            for task, b in bounds.tasks.items():
+                print(f"  {task}: lower {_fmt(b.lower)} upper {_fmt(b.upper)}")
+    return 0
+
+
+def _fmt(v) -> str:
+    return "[" + ", ".join(f"{x:.3f}" for x in v) + "]"
+
+
+def _validate(args: argparse.Namespace) -> int:
+    from act3d.data.store import validate_file
+
+    problems = validate_file(args.file)
+    for p in problems:
+        print(p)
+    if not problems:
+        print(f"{args.file}: ok")
+    return 1 if problems else 0
+
+
+def _import_rlbench(args: argparse.Namespace) -> int:
+    from act3d.data.keyposes import KeyposeConfig
+    from act3d.data.rlbench import import_rlbench
+
+    summary = import_rlbench(
+        args.src,
+        args.dst,
+        cameras=args.cameras,
+        task=args.task,
+        all_frames=args.all_frames,
+        keypose_config=KeyposeConfig(args.velocity_threshold, args.cooldown),
+    )
+    print(f"{args.dst}: wrote {len(summary.written)} demos, skipped {len(summary.skipped)} already imported")
+    return 0
