@@ -1,0 +1,90 @@
+"""The shared inference path: Observation -> model inputs -> Keypose."""
+
+import numpy as np
+import pytest
+import torch
+
+from act3d import geometry
+from act3d.model import Act3D, Act3DConfig
+from act3d.policy import Act3DPolicy, ObservationError, resize_view
+from act3d.types import CameraObservation, Keypose, Observation
+
+CAMERAS = ["front", "wrist"]
+
+
+def make_view(size=(96, 128), seed=0) -> CameraObservation:
+    rng = np.random.default_rng(seed)
+    H, W = size
+    K = geometry.intrinsics_from_fovy(60, W, H)
+    T = geometry.look_at([0.6, 0.0, 0.6], [0.0, 0.0, 0.0])
+    depth = rng.uniform(0.7, 0.9, size=(H, W)).astype(np.float32)
+    depth[0, :5] = 0.0
+    return CameraObservation(rng.integers(0, 256, (H, W, 3), dtype=np.uint8), depth, K, T)
+
+
+def make_observation(**kw) -> Observation:
+    base = dict(cameras={c: make_view(seed=i) for i, c in enumerate(CAMERAS)}, instruction="push the red button",
+                ee_position=np.array([0.0, 0.0, 0.3]), ee_quat=np.array([1.0, 0.0, 0.0, 0.0]), gripper_open=1.0)
+    base.update(kw)
+    return Observation(**base)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    torch.manual_seed(0)
+    cfg = Act3DConfig(backbone="none", language="minilm", embedding_dim=24, num_heads=2, num_ghost_points_eval=300,
+                      workspace_lower=(-0.5, -0.5, -0.2), workspace_upper=(0.5, 0.5, 0.6),
+                      extra={"cameras": CAMERAS, "image_size": [64, 64]})
+    return Act3DPolicy(Act3D(cfg))
+
+
+def test_resize_keeps_every_pixel_on_its_ray():
+    view = make_view(size=(96, 128))
+    view.depth[:] = 0.8  # constant depth: the lifted plane must be the same surface after resizing
+    small = resize_view(view, (48, 64))
+    big_xyz, _ = geometry.lift_depth(view.depth, view.intrinsics, view.extrinsics)
+    small_xyz, _ = geometry.lift_depth(small.depth, small.intrinsics, small.extrinsics)
+    # small pixel (v, u) covers big pixels (2v..2v+1, 2u..2u+1): its ray passes through their centre
+    centre = big_xyz.reshape(48, 2, 64, 2, 3).mean(axis=(1, 3))
+    assert np.abs(small_xyz - centre).max() < 1e-4
+
+
+def test_predict_returns_a_valid_keypose_and_is_reproducible(policy):
+    obs = make_observation()
+    a = policy.predict(obs)
+    assert isinstance(a, Keypose) and a.position.shape == (3,) and geometry.is_unit_quat(a.quat)
+    lo, hi = np.array(policy.model.config.workspace_lower), np.array(policy.model.config.workspace_upper)
+    assert np.all(a.position >= lo - 0.03) and np.all(a.position <= hi + 0.03)
+    policy.reset()
+    b = policy.predict(obs)
+    policy.reset()
+    c = policy.predict(obs)
+    assert np.array_equal(b.position, c.position)
+    staged = policy.predict_batch([obs, obs], with_stages=True)
+    assert len(staged) == 2 and len(staged[0].info["stages"]) == 3
+    assert staged[0].info["stages"][0]["ghost_points"].shape == (100, 3)
+
+
+@pytest.mark.parametrize(
+    "change,message",
+    [
+        (dict(cameras={"front": make_view()}), "missing"),
+        (dict(ee_quat=np.array([0.0, 0.0, 0.0, 2.0])), "ee_quat"),
+        (dict(ee_position=np.array([0.0, np.nan, 0.0])), "ee_position"),
+        (dict(instruction=""), "instructions"),
+    ],
+)
+def test_malformed_observations_are_rejected_by_name(policy, change, message):
+    with pytest.raises(ValueError, match=message):
+        policy.predict(make_observation(**change))
+
+
+def test_malformed_camera_fields_are_named(policy):
+    bad = make_view()
+    bad.rgb = bad.rgb.astype(np.float32)
+    with pytest.raises(ObservationError, match=r"cameras\['front'\].rgb"):
+        policy.predict(make_observation(cameras={"front": bad, "wrist": make_view()}))
+    bad = make_view()
+    bad.extrinsics = bad.extrinsics * 2
+    with pytest.raises(ObservationError, match="extrinsics"):
+        policy.predict(make_observation(cameras={"front": make_view(), "wrist": bad}))
