@@ -1,5 +1,7 @@
 """Building blocks: FPN lazy fine features, lifting, ghost point sampling, backbones, text encoders."""
 
+import copy
+
 import torch
 from torchvision.ops import FeaturePyramidNetwork
 
@@ -69,3 +71,13 @@ def test_efficientnet_lite0_loads_packaged_weights_and_is_frozen():
     # the packaged (trained) weights differ from a random init
     rand = EfficientNetLite0(pretrained=False)
     assert not torch.allclose(net._conv_stem.weight, rand._conv_stem.weight)
+
+
+def test_folding_batchnorm_into_convs_keeps_the_outputs():
+    net = EfficientNetLite0(pretrained=True)
+    folded = copy.deepcopy(net)
+    folded.fold_batchnorm()
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    x = torch.rand(2, 3, 64, 64)
+    for a, b in zip(net(x), folded(x), strict=True):
+        assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)

@@ -16,11 +16,15 @@ SUBSYSTEMS = [
     "act3d.model.commands",
     "act3d.data.commands",
     "act3d.sim.commands",
+    "act3d.viz.commands",
+    "act3d.train_commands",
 ]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="act3d", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="act3d", description="Act3D: train and run language-conditioned 6-DoF manipulation policies from RGB-D"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBSYSTEMS:
         try:

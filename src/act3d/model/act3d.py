@@ -232,12 +232,15 @@ class Act3D(nn.Module):
         target_position: torch.Tensor | None = None,
         num_ghost_points: int | None = None,
         generator: torch.Generator | None = None,
+        backbone_features: list[torch.Tensor] | None = None,
     ) -> Act3DOutput:
         """Predict the next keypose.
 
         target_position (B, 3): the true position; in training mode with ``anchor_to_ground_truth`` the
         fine stages are centred on it. num_ghost_points: total over stages (default: the config's
         training or evaluation count, by ``self.training``). generator: seeds ghost point sampling.
+        backbone_features: the frozen backbone's maps for ``inputs.rgb`` flattened to (B * n_cam, ...),
+        precomputed (feature cache): the backbone is skipped.
         """
         cfg = self.config
         inputs.validate(needs_language=self.text_encoder is not None)
@@ -252,9 +255,12 @@ class Act3D(nn.Module):
         lower, upper = self.workspace_lower, self.workspace_upper
 
         # --- visual tokens lifted to 3D ---
-        images = inputs.rgb.flatten(0, 1).contiguous(memory_format=torch.channels_last)
-        with torch.no_grad() if not any(p.requires_grad for p in self.backbone.parameters()) else nullcontext():
-            feature_maps = self.backbone(images)
+        if backbone_features is None:
+            images = inputs.rgb.flatten(0, 1).contiguous(memory_format=torch.channels_last)
+            with torch.no_grad() if not any(p.requires_grad for p in self.backbone.parameters()) else nullcontext():
+                feature_maps = self.backbone(images)
+        else:
+            feature_maps = list(backbone_features)
         coarse_map, fine = self.fpn(feature_maps)
         xyz, valid = inputs.xyz.flatten(0, 1).float(), inputs.valid.flatten(0, 1)
         coarse_pos, coarse_valid = token_positions(xyz, valid, COARSE_STRIDE)

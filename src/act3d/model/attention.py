@@ -5,7 +5,8 @@ Queries attend to two kinds of context tokens:
   encoding of their positions, so scores depend only on relative positions;
 - *position-free* tokens (language): plain content attention, no rotation on either side.
 Both kinds share one softmax. This is exact with one SDPA call by widening each head's query/key:
-q' = [R(p_q) q, q], k'_positioned = [R(p_k) k, 0], k'_free = [0, k]  =>  q'.k' is the wanted score.
+q' = [R(p_q) q, q], k'_positioned = [R(p_k) k, 0], k'_free = [0, k]  =>  q'.k' is the wanted score
+(v is zero-padded to the same width so that the fused attention kernels apply).
 
 A query with no position (the Act3D query token at stage 0) attends by content only to every token.
 Post-norm layers (attention, then a feed-forward block of hidden width C), dropout 0; no self-attention.
@@ -78,9 +79,13 @@ class RelativeCrossAttentionLayer(nn.Module):
                 )
             else:
                 qh, kh = q_rot, k_rot
-        attn = F.scaled_dot_product_attention(
-            qh, kh, self._heads(v), attn_mask=mask[:, None, None, :], scale=head_dim**-0.5
-        )
+        vh = self._heads(v)
+        widened = qh.shape[-1] != head_dim
+        if widened:  # fused CPU/GPU kernels need equal q/k/v widths: pad v, drop the padding after
+            vh = torch.cat([vh, torch.zeros_like(vh)], dim=-1)
+        attn = F.scaled_dot_product_attention(qh, kh, vh, attn_mask=mask[:, None, None, :], scale=head_dim**-0.5)
+        if widened:
+            attn = attn[..., :head_dim]
         x = self.norm1(x + self.out_proj(attn.transpose(1, 2).flatten(-2)))
         return self.norm2(x + self.ffn(x))
 

@@ -42,6 +42,22 @@ class FrozenEncoder(nn.Module):
     def train(self, mode: bool = True) -> FrozenEncoder:  # noqa: ARG002 - frozen: always eval
         return super().train(False)
 
+    def fold_batchnorm(self) -> None:
+        """Fold every eval-mode BatchNorm2d into the Conv2d registered just before it (same module).
+
+        Exact up to float rounding (a test compares outputs); saves a pass over every activation.
+        Valid for trunks whose children are registered in forward order (both trunks here are).
+        """
+        from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+        for module in list(self.modules()):
+            children = list(module.named_children())
+            for (conv_name, conv), (bn_name, bn) in zip(children, children[1:], strict=False):
+                if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                    setattr(module, conv_name, fuse_conv_bn_eval(conv, bn))
+                    setattr(module, bn_name, nn.Identity())
+        self.freeze()
+
 
 # ----------------------------------------------------------------------------------------------
 # CLIP RN50
@@ -245,9 +261,13 @@ def build_backbone(name: str, pretrained: bool, clip_model: nn.Module | None = N
     if name == "clip_rn50":
         if clip_model is None:
             raise ValueError("clip_rn50 needs the open_clip model (build_open_clip_rn50)")
-        return ClipResNet50(clip_model)
+        trunk = ClipResNet50(clip_model)
+        trunk.fold_batchnorm()
+        return trunk
     if name == "efficientnet_lite0":
-        return EfficientNetLite0(pretrained=pretrained)
+        trunk = EfficientNetLite0(pretrained=pretrained)
+        trunk.fold_batchnorm()
+        return trunk
     if name == "none":
         return RawRGBPatchEmbedding()
     raise ConfigError(f"backbone={name!r}: unknown")
