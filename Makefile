@@ -3,7 +3,8 @@
 #   make test         install everything, then lint and run the test suite
 VENV ?= .venv
 PY := $(VENV)/bin/python
-APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2
+# Mesa EGL: headless MuJoCo rendering; chromium: the visualisation page's browser test
+APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 chromium
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
@@ -18,7 +19,7 @@ $(VENV)/.installed: pyproject.toml
 
 install: system-deps $(VENV)/.installed
 
-# Headless MuJoCo rendering needs Mesa's EGL (Debian packages); installed only when missing.
+# System packages (Debian), installed only when missing.
 system-deps:
 	@dpkg -s $(APT_PACKAGES) >/dev/null 2>&1 || { \
 	  echo "installing $(APT_PACKAGES)"; \

@@ -1,4 +1,4 @@
-"""``act3d data`` subcommands: inspect, validate, import-rlbench."""
+"""``act3d data`` subcommands: inspect, validate, import-rlbench, viz."""
 
 from __future__ import annotations
 
@@ -33,6 +33,12 @@ def register(subparsers) -> None:
     )
     p.add_argument("--cooldown", type=int, default=4, help="steps between velocity keyposes")
     p.set_defaults(func=_import_rlbench)
+
+    p = sub.add_parser("viz", help="a demo's keyposes as a 3D path over its point cloud, its images at the keyposes")
+    p.add_argument("file", help="demo file (.hdf5)")
+    p.add_argument("--demo", type=int, default=0, help="demo index in the file (default 0)")
+    p.add_argument("--out", help="output folder (default: <file without .hdf5>_viz beside the file)")
+    p.set_defaults(func=_viz)
 
 
 def _inspect(args: argparse.Namespace) -> int:
@@ -91,4 +97,15 @@ def _import_rlbench(args: argparse.Namespace) -> int:
         keypose_config=KeyposeConfig(args.velocity_threshold, args.cooldown),
     )
     print(f"{args.dst}: wrote {len(summary.written)} demos, skipped {len(summary.skipped)} already imported")
+    return 0
+
+
+def _viz(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from act3d.viz.demo_viz import write_demo_viz  # no model import: act3d.viz.demo_viz is model-free
+
+    out = Path(args.out) if args.out else Path(args.file).with_name(Path(args.file).stem + "_viz")
+    result = write_demo_viz(args.file, args.demo, out)
+    print(f"wrote {result.html}\nwrote {result.strip}")
     return 0
