@@ -1,0 +1,357 @@
+"""The one training configuration: model, data, optimisation, logging and checkpoints in one dataclass.
+
+A run is described by a named config file (``configs/<name>.json`` or ``.toml``, or any path) merged
+over the defaults below, plus command-line overrides ``section.field=value`` (value parsed as JSON,
+else taken as a string; a comma-separated string is accepted for list fields):
+
+    config = load_train_config("cpu-quickstart", ["optim.lr=3e-4", "model.embedding_dim=120"])
+
+Unknown keys and wrong types are rejected by name (:class:`ConfigError`) while loading; checks that
+need the data files (existence, cameras, image size, workspace bounds) run in :mod:`act3d.train`
+before any work starts.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from act3d.model.config import Act3DConfig, ConfigError
+
+BF16_MODES = ("auto", "on", "off")
+SCHEDULES = ("constant", "cosine")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+@dataclass
+class DataConfig:
+    """Demo files and how samples are drawn from them.
+
+    paths: training demo files (.hdf5). val_paths: held-out demo files; or, when empty, val_fraction
+    of the training files' demos is held out (every 1/val_fraction-th demo, by index: deterministic).
+    cameras: camera names in model order. image_size: [H, W] pixels; the stored images must have it.
+    augment: random rescale-crop with scale_range (SPEC section 3); max_yaw radians about the workspace
+    centre (0 = off). keyposes_per_item: None = one keypose per sample; n = up to n consecutive
+    keyposes of one episode per sample (as the reference batches).
+    auto_bounds: true = workspace box from the training data (+ bounds_margin metres), written into
+    model.workspace_lower/upper; false = model.workspace_lower/upper as given (checked against the data).
+    feature_cache: precompute the frozen backbone's maps once per stored frame (needs augment=false, a
+    frozen backbone and keyposes_per_item=None); cache_dir defaults to <output_dir>/feature_cache.
+    """
+
+    paths: list[str] = field(default_factory=list)
+    val_paths: list[str] = field(default_factory=list)
+    val_fraction: float = 0.0
+    cameras: list[str] = field(default_factory=lambda: ["front", "left_shoulder", "right_shoulder", "wrist"])
+    image_size: tuple[int, int] = (256, 256)
+    augment: bool = True
+    scale_range: tuple[float, float] = (0.75, 1.25)
+    max_yaw: float = 0.0
+    keyposes_per_item: int | None = None
+    auto_bounds: bool = True
+    bounds_margin: float = 0.04
+    feature_cache: bool = False
+    cache_dir: str | None = None
+    num_workers: int = 0
+
+
+@dataclass
+class OptimConfig:
+    """AdamW (paper: lr 1e-4, weight decay 5e-4), per-process batch size, total steps.
+
+    warmup_steps: linear warm-up from 0; schedule: "constant" or "cosine" (to 0 at ``steps``).
+    grad_clip: max global gradient norm (0 = off). bf16: autocast in bfloat16 — "auto" = on for CUDA,
+    off on CPU; "on" forces it on either device; "off" = float32.
+    """
+
+    lr: float = 1e-4
+    weight_decay: float = 5e-4
+    batch_size: int = 16
+    steps: int = 200_000
+    warmup_steps: int = 0
+    schedule: str = "constant"
+    grad_clip: float = 1.0
+    bf16: str = "auto"
+
+
+@dataclass
+class LogConfig:
+    """Intervals in optimizer steps. TensorBoard logs go to <output_dir>/logs."""
+
+    every: int = 50
+    val_every: int = 1000
+
+
+@dataclass
+class CheckpointConfig:
+    """Save every ``every`` steps and at the end; keep the newest ``keep_last`` (0 = keep all)."""
+
+    every: int = 5000
+    keep_last: int = 3
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on; saved as train_config.json in every checkpoint."""
+
+    model: Act3DConfig = field(default_factory=Act3DConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    seed: int = 0
+    device: str = "auto"
+    output_dir: str = "outputs/train"
+
+    # --- serialisation ---
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = value.to_dict() if isinstance(value, Act3DConfig) else _plain(value)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Build from a (possibly partial) dict over the defaults; unknown keys / wrong types -> ConfigError."""
+        return _build(cls, d, "")
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    def validate(self) -> None:
+        """Checks that need no file; raises :class:`ConfigError` naming the field."""
+        self.model.validate()
+        d, o = self.data, self.optim
+        if not d.cameras:
+            raise ConfigError("data.cameras: needs at least one camera")
+        if len(set(d.cameras)) != len(d.cameras):
+            raise ConfigError(f"data.cameras={d.cameras}: names must be unique")
+        if len(d.image_size) != 2 or any(s <= 0 or s % 32 for s in d.image_size):
+            raise ConfigError(f"data.image_size={list(d.image_size)}: needs [H, W], positive multiples of 32")
+        if not 0.0 <= d.val_fraction < 1.0:
+            raise ConfigError(f"data.val_fraction={d.val_fraction}: must be in [0, 1)")
+        if d.val_paths and d.val_fraction:
+            raise ConfigError("data.val_fraction: set it or data.val_paths, not both")
+        if not 0 < d.scale_range[0] <= d.scale_range[1]:
+            raise ConfigError(f"data.scale_range={list(d.scale_range)}: needs 0 < min <= max")
+        if d.max_yaw < 0:
+            raise ConfigError(f"data.max_yaw={d.max_yaw}: must be >= 0")
+        if d.keyposes_per_item is not None and d.keyposes_per_item < 1:
+            raise ConfigError(f"data.keyposes_per_item={d.keyposes_per_item}: must be >= 1 or null")
+        if d.bounds_margin < 0:
+            raise ConfigError(f"data.bounds_margin={d.bounds_margin}: must be >= 0")
+        if d.num_workers < 0:
+            raise ConfigError(f"data.num_workers={d.num_workers}: must be >= 0")
+        if d.feature_cache:
+            if d.augment:
+                raise ConfigError("data.feature_cache: needs data.augment=false (augmented images change the features)")
+            if self.model.backbone == "none":
+                raise ConfigError("data.feature_cache: model.backbone='none' is trainable, nothing to cache")
+            if d.keyposes_per_item is not None:
+                raise ConfigError("data.feature_cache: needs data.keyposes_per_item=null")
+        for name in ("lr", "batch_size", "steps"):
+            if getattr(o, name) <= 0:
+                raise ConfigError(f"optim.{name}={getattr(o, name)}: must be > 0")
+        for name in ("weight_decay", "warmup_steps", "grad_clip"):
+            if getattr(o, name) < 0:
+                raise ConfigError(f"optim.{name}={getattr(o, name)}: must be >= 0")
+        if o.schedule not in SCHEDULES:
+            raise ConfigError(f"optim.schedule={o.schedule!r}: must be one of {SCHEDULES}")
+        if o.bf16 not in BF16_MODES:
+            raise ConfigError(f"optim.bf16={o.bf16!r}: must be one of {BF16_MODES}")
+        for name in ("every", "val_every"):
+            if getattr(self.log, name) <= 0:
+                raise ConfigError(f"log.{name}={getattr(self.log, name)}: must be > 0")
+        if self.checkpoint.every <= 0:
+            raise ConfigError(f"checkpoint.every={self.checkpoint.every}: must be > 0")
+        if self.checkpoint.keep_last < 0:
+            raise ConfigError(f"checkpoint.keep_last={self.checkpoint.keep_last}: must be >= 0")
+        if self.device not in DEVICES:
+            raise ConfigError(f"device={self.device!r}: must be one of {DEVICES}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Loading: named file + overrides
+# ----------------------------------------------------------------------------------------------
+
+
+def find_config(name_or_path: str | Path) -> Path:
+    """A config file by path, or by name in ./configs or the source tree's configs/ (.json, then .toml)."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    folders = (Path.cwd() / "configs", Path(__file__).resolve().parents[2] / "configs")
+    for folder in folders:
+        for suffix in (".json", ".toml"):
+            candidate = folder / f"{name_or_path}{suffix}"
+            if candidate.is_file():
+                return candidate
+    known = sorted({p.stem for folder in folders for ext in ("json", "toml") for p in folder.glob(f"*.{ext}")})
+    raise FileNotFoundError(f"config {str(name_or_path)!r}: no such file or named config (known: {known})")
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """The raw dict of a JSON or TOML config file."""
+    path = Path(path)
+    try:
+        if path.suffix == ".toml":
+            return tomllib.loads(path.read_text())
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"{path}: cannot parse ({err})") from err
+
+
+def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """A copy of ``raw`` with each ``dotted.key=value`` applied (value: JSON, else a string)."""
+    raw = copy.deepcopy(raw)
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override {item!r}: expected section.field=value")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        parts = key.strip().split(".")
+        node = raw
+        for i, part in enumerate(parts[:-1]):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"override {item!r}: {'.'.join(parts[:i + 1])} is not a section")
+            node = child
+        if isinstance(value, str) and _is_list_field(parts):
+            value = [v for v in value.split(",") if v]
+        node[parts[-1]] = value
+    return raw
+
+
+def load_train_config(name_or_path: str | Path | None, overrides: list[str] | None = None) -> TrainConfig:
+    """Named config (or path; None = defaults) + overrides -> validated :class:`TrainConfig`.
+
+    Explicit ``model.workspace_lower/upper`` without ``data.auto_bounds`` imply ``auto_bounds=false``.
+    """
+    raw = read_config_file(find_config(name_or_path)) if name_or_path is not None else {}
+    raw = apply_overrides(raw, list(overrides or []))
+    model, data = raw.get("model", {}), raw.get("data", {})
+    if isinstance(model, dict) and isinstance(data, dict) and "auto_bounds" not in data:
+        if "workspace_lower" in model or "workspace_upper" in model:
+            raw.setdefault("data", {})["auto_bounds"] = False
+    config = TrainConfig.from_dict(raw)
+    config.validate()
+    return config
+
+
+def config_differences(a: TrainConfig, b: TrainConfig) -> list[str]:
+    """Dotted names of the fields that differ (``model.extra`` ignored)."""
+    da, db = _flatten(a.to_dict()), _flatten(b.to_dict())
+    return sorted(k for k in set(da) | set(db) if not k.startswith("model.extra") and da.get(k) != db.get(k))
+
+
+# ----------------------------------------------------------------------------------------------
+# Type checking
+# ----------------------------------------------------------------------------------------------
+
+
+def _build(cls, d: Any, prefix: str):
+    if not isinstance(d, dict):
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: must be an object, got {type(d).__name__}")
+    if cls is Act3DConfig:
+        return _build_model(d, prefix)
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise ConfigError(f"unknown config field(s): {', '.join(prefix + u for u in unknown)} "
+                          f"(known in {prefix.rstrip('.') or 'the top level'}: {', '.join(names)})")
+    kwargs = {}
+    for name, value in d.items():
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[name] = _build(tp, value, f"{prefix}{name}.")
+        else:
+            kwargs[name] = _check(f"{prefix}{name}", tp, value)
+    return cls(**kwargs)
+
+
+def _build_model(d: dict[str, Any], prefix: str) -> Act3DConfig:
+    names = [f.name for f in dataclasses.fields(Act3DConfig)]
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise ConfigError(f"unknown config field(s): {', '.join(prefix + u for u in unknown)}")
+    try:
+        return Act3DConfig.from_dict(d)
+    except ConfigError as err:  # its messages start with the field name
+        raise ConfigError(f"{prefix}{err}") from None
+
+
+def _check(name: str, tp: Any, value: Any) -> Any:
+    """``value`` checked against the annotation ``tp`` (bool, int, float, str, list[X], tuple, X | None)."""
+    args = typing.get_args(tp)
+    if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _check(name, inner, value)
+    if value is None:
+        raise ConfigError(f"{name}: must not be null")
+    origin = typing.get_origin(tp)
+    if origin in (list, tuple):
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{name}={value!r}: must be a list")
+        if origin is tuple and Ellipsis not in args and len(value) != len(args):
+            raise ConfigError(f"{name}={value!r}: needs {len(args)} values")
+        item = args[0]
+        checked = [_check(f"{name}[{i}]", item, v) for i, v in enumerate(value)]
+        return tuple(checked) if origin is tuple else checked
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name}={value!r}: must be true or false")
+    elif tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name}={value!r}: must be an integer")
+    elif tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{name}={value!r}: must be a number")
+        return float(value)
+    elif tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name}={value!r}: must be a string")
+    return value
+
+
+def _is_list_field(parts: list[str]) -> bool:
+    cls: Any = TrainConfig
+    for part in parts:
+        if not dataclasses.is_dataclass(cls) or cls is Act3DConfig:
+            return False
+        tp = typing.get_type_hints(cls).get(part)
+        if tp is None:
+            return False
+        cls = tp
+    return typing.get_origin(cls) is list
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and k != "extra":
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out

@@ -1,0 +1,92 @@
+"""Frozen-backbone feature cache for training without augmentation.
+
+The frozen 2D backbone gives the same maps for a stored frame every epoch, so they are computed once
+per (demo, stored frame) and kept on disk with :class:`act3d.data.feature_cache.FeatureCacheStore`
+(one store per demo file, keyed by the file, backbone, resolution and cameras); training then runs only
+the trainable part (``Act3D.forward(..., backbone_features=...)``). Maps are stored in float16
+(relative error ~1e-3, far below what training notices) to halve disk and read time.
+
+Entry ``<demo name>.f<stored frame>`` holds ``level<i>``: (n_cam, C_i, H / s_i, W / s_i), s_i the
+backbone strides (2, 4, 8, 16, 32).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from act3d.data.dataset import KeyposeDataset
+from act3d.data.feature_cache import FeatureCacheStore, cache_key
+from act3d.model import Act3DConfig
+
+STORE_DTYPE = torch.float16
+
+
+def backbone_id(config: Act3DConfig) -> str:
+    """Everything about the backbone its outputs depend on, as one string for the cache key."""
+    weights = "pretrained" if config.backbone_pretrained else "random"
+    if config.backbone_weights:
+        weights = str(Path(config.backbone_weights).resolve())
+    return f"{config.backbone}:{weights}:{str(STORE_DTYPE).removeprefix('torch.')}"
+
+
+class BackboneFeatureCache:
+    """Backbone maps for the items of a :class:`KeyposeDataset` (one keypose per item).
+
+    dataset: the (unaugmented) dataset; root: cache folder; config: the model config (backbone id).
+    """
+
+    def __init__(self, dataset: KeyposeDataset, root: str | os.PathLike, config: Act3DConfig,
+                 image_size: tuple[int, int]):
+        if dataset.keyposes_per_item is not None or dataset.augment is not None:
+            raise ValueError("BackboneFeatureCache: needs one keypose per item and no augmentation")
+        self.dataset = dataset
+        ident = backbone_id(config)
+        self.stores = [
+            FeatureCacheStore(root, cache_key(r.path, ident, tuple(image_size), dataset.cameras))
+            for r in dataset.readers
+        ]
+
+    def _entry(self, index: int) -> tuple[int, int, int, str]:
+        """Dataset item -> (reader, demo, stored frame, entry name) of its observation."""
+        e, k = self.dataset.items[index]
+        ep = self.dataset.episodes[e]
+        j = int(ep.obs_frames[k])
+        return ep.reader, ep.demo, j, f"{self.dataset.readers[ep.reader].names[ep.demo]}.f{j}"
+
+    @torch.no_grad()
+    def build(self, backbone: nn.Module, indices: Iterable[int], device: torch.device, progress: bool = True) -> int:
+        """Compute the missing entries for dataset items ``indices``; returns how many were computed."""
+        todo: dict[int, dict[str, tuple[int, int]]] = {}
+        for index in indices:
+            r, demo, j, name = self._entry(index)
+            todo.setdefault(r, {})[name] = (demo, j)
+        backbone = backbone.to(device).eval()
+        count = 0
+        for r, names in todo.items():
+            reader = self.dataset.readers[r]
+
+            def compute(name: str, reader=reader, names=names) -> dict[str, torch.Tensor]:
+                demo, j = names[name]
+                view = reader[demo]
+                rgb = torch.stack([
+                    torch.from_numpy(view.frame(cam, j).rgb.copy()).permute(2, 0, 1).float() / 255.0
+                    for cam in self.dataset.cameras
+                ])
+                maps = backbone(rgb.to(device).contiguous(memory_format=torch.channels_last))
+                return {f"level{i}": m.to(STORE_DTYPE).contiguous() for i, m in enumerate(maps)}
+
+            count += self.stores[r].build(sorted(names), compute, progress=progress)
+        return count
+
+    def features(self, index: int) -> list[torch.Tensor]:
+        """The cached maps of dataset item ``index``: list of (n_cam, C_i, h_i, w_i) float32."""
+        r, _, _, name = self._entry(index)
+        entry = self.stores[r].get(name)
+        if entry is None:
+            raise KeyError(f"feature cache {self.stores[r].dir}: no entry {name!r} (call build first)")
+        return [entry[f"level{i}"].float() for i in range(len(entry))]

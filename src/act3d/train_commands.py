@@ -1,0 +1,41 @@
+"""``act3d train``: train from a named config (``configs/``) or file, with ``--set`` overrides.
+
+    act3d train --config cpu-quickstart --set data.paths=demos.hdf5 --out runs/quick
+    act3d train --resume --out runs/quick                 # continue from runs/quick/checkpoints/last
+    torchrun --nproc_per_node 4 -m act3d.cli train --config paper-multi-task --set data.paths=...
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("train", help="train an Act3D model (checkpoints, TensorBoard, validation)")
+    parser.add_argument("--config", help="named config in configs/ (cpu-quickstart, paper-single-task, "
+                                         "paper-multi-task) or a .json / .toml file; with --resume: optional, "
+                                         "default the checkpoint's own config")
+    parser.add_argument("--set", dest="overrides", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="overrides, e.g. optim.lr=3e-4 model.embedding_dim=120 data.paths=a.hdf5,b.hdf5 "
+                             "(values are JSON, else strings)")
+    parser.add_argument("--out", help="output folder (config output_dir): checkpoints/, logs/, feature_cache/")
+    parser.add_argument("--resume", action="store_true", help="continue from <out>/checkpoints/last exactly")
+    parser.set_defaults(func=_train)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from act3d.config import load_train_config
+    from act3d.train import resume_config, train
+
+    if args.config is None:
+        if not args.resume:
+            raise ValueError("--config: required (a named config or a file) unless --resume")
+        if not args.out:
+            raise ValueError("--out: required with --resume and no --config (the run to continue)")
+        config = resume_config(args.out, args.overrides)
+    else:
+        config = load_train_config(args.config, args.overrides)
+        if args.out:
+            config.output_dir = args.out
+    train(config, resume=args.resume)
+    return 0

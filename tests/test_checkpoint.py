@@ -1,0 +1,79 @@
+"""Checkpoints: LeRobot-style layout, atomic writes, ``last``, keeping the newest N, exact reload."""
+
+import os
+
+import torch
+
+import act3d.checkpoint as ckpt_module
+from act3d.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint, read_train_config, save_checkpoint
+from act3d.model import Act3D, Act3DConfig
+
+
+def tiny_model(seed=0) -> Act3D:
+    torch.manual_seed(seed)
+    return Act3D(Act3DConfig(backbone="none", language="none", embedding_dim=24, num_heads=2,
+                             extra={"cameras": ["front"], "image_size": [64, 64]}))
+
+
+def stepped_optimizer(model: Act3D) -> torch.optim.AdamW:
+    opt = torch.optim.AdamW(model.trainable_parameters(), lr=1e-3)
+    sum(p.sum() for p in model.trainable_parameters()).backward()
+    opt.step()
+    return opt
+
+
+def test_layout_last_and_keep_last(tmp_path):
+    model = tiny_model()
+    opt = stepped_optimizer(model)
+    for step in (2, 4, 6):
+        path = save_checkpoint(tmp_path, step, model, opt, {"seed": step}, keep_last=2)
+    assert path == tmp_path / "checkpoints" / "000006"
+    assert sorted(os.listdir(path / "pretrained_model")) == ["config.json", "model.safetensors"]
+    assert sorted(os.listdir(path / "training_state")) == [
+        "optimizer.pt", "rng_state.pt", "train_config.json", "training_step.json"]
+    assert [p.name for p in list_checkpoints(tmp_path)] == ["000004", "000006"]  # the newest 2 kept
+    assert os.readlink(tmp_path / "checkpoints" / "last") == "000006"  # relative: the folder can move
+    assert latest_checkpoint(tmp_path) == path.resolve() and read_train_config(path) == {"seed": 6}
+    # nothing half-written is left behind (temp folders are renamed into place)
+    assert sorted(os.listdir(tmp_path / "checkpoints")) == ["000004", "000006", "last"]
+    assert oct((path).stat().st_mode & 0o777) != oct(0o700)  # not mkdtemp's private mode
+    # the model part is a plain pretrained model
+    assert Act3D.from_pretrained(path / "pretrained_model").config.extra["cameras"] == ["front"]
+
+
+def test_reload_restores_weights_optimizer_and_rng(tmp_path):
+    model = tiny_model(seed=0)
+    opt = stepped_optimizer(model)
+    torch.manual_seed(123)
+    path = save_checkpoint(tmp_path, 1, model, opt, {})
+    expected_draw = torch.rand(3)
+    other = tiny_model(seed=1)
+    other_opt = torch.optim.AdamW(other.trainable_parameters(), lr=1e-3)
+    assert load_checkpoint(path, other, other_opt) == 1
+    assert torch.equal(torch.rand(3), expected_draw)  # global RNG as at save time
+    for a, b in zip(model.state_dict().values(), other.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    sa, sb = opt.state_dict()["state"], other_opt.state_dict()["state"]
+    assert all(torch.equal(sa[k]["exp_avg"], sb[k]["exp_avg"]) for k in sa)
+
+
+def test_pointer_file_where_symlinks_fail(tmp_path, monkeypatch):
+    def no_symlink(*args, **kwargs):
+        raise OSError("symlinks not supported")
+
+    monkeypatch.setattr(ckpt_module.os, "symlink", no_symlink)
+    model = tiny_model()
+    opt = stepped_optimizer(model)
+    save_checkpoint(tmp_path, 3, model, opt, {})
+    path = save_checkpoint(tmp_path, 5, model, opt, {})
+    assert (tmp_path / "checkpoints" / "last").read_text().strip() == "000005"
+    assert latest_checkpoint(tmp_path) == path
+
+
+def test_overwriting_a_step_is_atomic(tmp_path):
+    model = tiny_model()
+    opt = stepped_optimizer(model)
+    save_checkpoint(tmp_path, 2, model, opt, {"v": 1})
+    path = save_checkpoint(tmp_path, 2, model, opt, {"v": 2})
+    assert read_train_config(path) == {"v": 2}
+    assert sorted(os.listdir(tmp_path / "checkpoints")) == ["000002", "last"]

@@ -1,0 +1,111 @@
+"""The training config: named configs, overrides, and bad configs rejected by field before any work."""
+
+import json
+
+import pytest
+from fixtures_train import tiny_config, write_demos
+
+from act3d.config import ConfigError, TrainConfig, apply_overrides, load_train_config
+from act3d.train import train
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    return write_demos(tmp_path_factory.mktemp("data") / "demos.hdf5")
+
+
+@pytest.mark.parametrize("name", ["cpu-quickstart", "paper-single-task", "paper-multi-task"])
+def test_named_configs_load_and_validate(name):
+    config = load_train_config(name)
+    assert config.optim.weight_decay == 5e-4  # the paper's AdamW (lr 1e-4; the short CPU run uses more)
+    assert config.optim.lr == (5e-4 if name == "cpu-quickstart" else 1e-4)
+    if name == "paper-multi-task":
+        m = config.model
+        assert (m.embedding_dim, m.backbone, m.language) == (120, "clip_rn50", "clip")
+        assert config.data.cameras == ["front", "left_shoulder", "right_shoulder", "wrist"]
+        assert tuple(config.data.image_size) == (256, 256)
+    if name == "paper-single-task":
+        assert config.model.embedding_dim == 60 and config.data.cameras == ["left_shoulder", "right_shoulder", "wrist"]
+    if name == "cpu-quickstart":
+        assert config.data.feature_cache and not config.data.augment
+
+
+def test_overrides_and_round_trip(tmp_path):
+    config = load_train_config("paper-single-task", ["optim.lr=3e-4", "model.embedding_dim=120",
+                                                     "data.paths=a.hdf5,b.hdf5", "data.keyposes_per_item=null",
+                                                     "model.ball_diameters=[0.2,0.05]", "output_dir=runs/x"])
+    assert config.optim.lr == 3e-4 and config.model.embedding_dim == 120
+    assert config.data.paths == ["a.hdf5", "b.hdf5"] and config.model.ball_diameters == (0.2, 0.05)
+    assert config.output_dir == "runs/x"
+    back = TrainConfig.from_dict(json.loads(json.dumps(config.to_dict())))
+    assert back == config
+    # a TOML file by path works too; a partial file is merged over the defaults
+    toml = tmp_path / "mine.toml"
+    toml.write_text('seed = 3\n[optim]\nschedule = "cosine"\nwarmup_steps = 10\n[model]\nembedding_dim = 48\n')
+    config = load_train_config(toml, ["optim.steps=100"])
+    assert (config.seed, config.optim.schedule, config.optim.warmup_steps, config.model.embedding_dim) == (
+        3, "cosine", 10, 48)
+    assert config.optim.steps == 100 and config.optim.lr == 1e-4
+
+
+@pytest.mark.parametrize("override, field", [
+    ("optim.lrr=1", "optim.lrr"),
+    ("model.embeding_dim=60", "model.embeding_dim"),
+    ("colour=red", "colour"),
+    ("optim.batch_size=big", "optim.batch_size"),
+    ("optim.batch_size=2.5", "optim.batch_size"),
+    ("data.augment=1", "data.augment"),
+    ("model.embedding_dim=61", "embedding_dim"),
+    ("model.backbone=vgg", "model.backbone"),
+    ("data.image_size=[100,100]", "data.image_size"),
+    ("data.val_fraction=1.5", "data.val_fraction"),
+    ("optim.bf16=maybe", "optim.bf16"),
+    ("optim.schedule=linear", "optim.schedule"),
+    ("data.feature_cache=true", "data.feature_cache"),  # with augmentation on: rejected
+    ("optim.lr.x=1", "optim.lr"),
+])
+def test_bad_values_are_rejected_naming_the_field(override, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        load_train_config("paper-single-task", [override])
+
+
+def test_unknown_named_config():
+    with pytest.raises(FileNotFoundError, match="cpu-quickstart"):  # the message lists the known names
+        load_train_config("no-such-config")
+    with pytest.raises(ConfigError, match="expected section.field=value"):
+        apply_overrides({}, ["optim.lr"])
+
+
+def test_data_problems_are_rejected_before_any_work(tmp_path, demos):
+    out = tmp_path / "out"
+
+    def rejected(config, field):
+        with pytest.raises(ConfigError, match=field.replace(".", r"\.").replace("[", r"\[")):
+            train(config)
+        assert not out.exists()  # nothing written: no output folder, no cache, no model built
+
+    rejected(tiny_config(tmp_path / "missing.hdf5", out), "data.paths[0]")
+    rejected(tiny_config(demos, out, f"data.val_paths={tmp_path / 'nope.hdf5'}"), "data.val_paths[0]")
+    rejected(tiny_config(demos, out, "data.image_size=[128,128]"), "data.image_size")
+    rejected(tiny_config(demos, out, "data.cameras=front,wrist"), "data.cameras")
+    # explicit bounds imply auto_bounds=false; the synthetic gripper reaches z ~ 0.08 .. 0.42 m
+    rejected(tiny_config(demos, out, "model.workspace_lower=[-1,-1,0.2]", "model.workspace_upper=[2,2,2]"),
+             "model.workspace_lower")
+    rejected(tiny_config(demos, out, "model.workspace_lower=[-1,-1,0]", "model.workspace_upper=[2,2,0.3]"),
+             "model.workspace_upper")
+    rejected(tiny_config(demos, out, "data.val_fraction=0.1"), "data.val_fraction")  # 4 demos: none held out
+
+
+def test_explicit_bounds_are_kept_and_auto_bounds_follow_the_data(tmp_path, demos):
+    explicit = tiny_config(demos, tmp_path / "a", "model.workspace_lower=[-1,-1,-1]", "model.workspace_upper=[2,2,2]")
+    assert explicit.data.auto_bounds is False
+    from act3d.data.bounds import compute_bounds
+    from act3d.train import prepare_data
+
+    prepare_data(explicit)
+    assert explicit.model.workspace_lower == (-1.0, -1.0, -1.0)
+    auto = tiny_config(demos, tmp_path / "b", "data.bounds_margin=0.05")
+    prepare_data(auto)
+    expected = compute_bounds(demos, margin=0.05)
+    assert auto.model.workspace_lower == pytest.approx(expected.lower.tolist())
+    assert auto.model.extra["cameras"] == ["front", "left"] and auto.model.extra["image_size"] == [64, 64]
