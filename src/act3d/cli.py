@@ -18,6 +18,8 @@ SUBSYSTEMS = [
     "act3d.sim.commands",
     "act3d.viz.commands",
     "act3d.train_commands",
+    "act3d.evaluation",
+    "act3d.quickstart",
 ]
 
 

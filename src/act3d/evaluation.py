@@ -1,0 +1,187 @@
+"""``act3d eval``: a trained checkpoint in the simulation benchmark, as a report.
+
+Runs :func:`act3d.sim.evaluate.evaluate` ``runs`` times (run r uses episode seeds
+``seed + r * episodes``, so runs see different episodes; the policy's sampling seed is ``seed + r``) and
+writes, into the output folder: ``results.json`` (every run, every episode, per-task mean and std of the
+success rate), ``report.md`` (a Markdown table) and ``success.png`` (a bar chart of success per task).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+
+from act3d.policy import Act3DPolicy
+
+
+def resolve_checkpoint(path: str | os.PathLike) -> Path:
+    """A ``pretrained_model`` folder from: that folder, a ``checkpoints/<step>`` folder, or a training
+    output folder (its ``checkpoints/last``)."""
+    p = Path(path)
+    for candidate in (p, p / "pretrained_model", p / "checkpoints" / "last" / "pretrained_model"):
+        if (candidate / "config.json").is_file() and (candidate / "model.safetensors").is_file():
+            return candidate.resolve()
+    raise FileNotFoundError(f"checkpoint {path}: no config.json + model.safetensors there, in pretrained_model/, "
+                            "or in checkpoints/last/pretrained_model/")
+
+
+@dataclass
+class CheckpointPolicy:
+    """Picklable policy factory for evaluation workers: ``factory(env)`` -> an :class:`Act3DPolicy`,
+    loaded once per process (shared by every task)."""
+
+    checkpoint: str
+    num_ghost_points: int | None = None
+    seed: int = 0
+    device: str = "cpu"
+
+    def __call__(self, env=None) -> Act3DPolicy:
+        key = (self.checkpoint, self.num_ghost_points, self.seed, self.device)
+        if key not in _LOADED:
+            _LOADED.clear()
+            _LOADED[key] = Act3DPolicy.from_checkpoint(
+                self.checkpoint, num_ghost_points=self.num_ghost_points, seed=self.seed, device=self.device
+            )
+        return _LOADED[key]
+
+
+_LOADED: dict = {}
+
+
+def summarize_runs(runs: list[dict]) -> dict:
+    """Per task: mean and std (over runs) of the success rate, planner and policy failures; overall mean."""
+    tasks = list(runs[0]["tasks"])
+    summary = {}
+    for t in tasks:
+        rates = [r["tasks"][t]["success_rate"] for r in runs]
+        summary[t] = {
+            "success_mean": statistics.fmean(rates),
+            "success_std": statistics.stdev(rates) if len(rates) > 1 else 0.0,
+            "episodes_per_run": runs[0]["tasks"][t]["episodes"],
+            "planner_failures": sum(r["tasks"][t]["planner_failures"] for r in runs),
+            "policy_failures": sum(r["tasks"][t]["policy_failures"] for r in runs),
+        }
+    means = [r["mean_success_rate"] for r in runs]
+    return {"tasks": summary, "mean_success": statistics.fmean(means),
+            "mean_success_std": statistics.stdev(means) if len(means) > 1 else 0.0, "runs": len(runs)}
+
+
+def markdown_table(summary: dict) -> str:
+    """The per-task success table (percent, mean +/- std over runs)."""
+    lines = ["| task | success % (mean ± std) | episodes x runs | planner failures | policy failures |",
+             "|---|---|---|---|---|"]
+    for t, s in summary["tasks"].items():
+        success = f"{100 * s['success_mean']:.1f} ± {100 * s['success_std']:.1f}"
+        lines.append(f"| {t} | {success} | {s['episodes_per_run']} x {summary['runs']} | "
+                     f"{s['planner_failures']} | {s['policy_failures']} |")
+    lines.append(f"| **mean** | **{100 * summary['mean_success']:.1f} ± {100 * summary['mean_success_std']:.1f}** "
+                 "| | | |")
+    return "\n".join(lines) + "\n"
+
+
+def bar_chart(summary: dict, path: Path) -> None:
+    """A PNG bar chart of mean success per task (with std whiskers), drawn with Pillow."""
+    from PIL import Image, ImageDraw
+
+    tasks = list(summary["tasks"])
+    bar, gap, left, top, height = 36, 18, 60, 30, 240
+    width = left + len(tasks) * (bar + gap) + gap
+    img = Image.new("RGB", (max(width, 320), top + height + 150), "white")
+    d = ImageDraw.Draw(img)
+    for pct in range(0, 101, 25):
+        y = top + height - height * pct / 100
+        d.line([(left - 4, y), (img.width - 10, y)], fill=(220, 220, 220))
+        d.text((8, y - 6), f"{pct}%", fill="black")
+    for i, t in enumerate(tasks):
+        s = summary["tasks"][t]
+        x0 = left + gap + i * (bar + gap)
+        y = top + height * (1 - s["success_mean"])
+        d.rectangle([x0, y, x0 + bar, top + height], fill=(70, 120, 200))
+        if s["success_std"] > 0:
+            lo = top + height * (1 - min(1.0, s["success_mean"] + s["success_std"]))
+            hi = top + height * (1 - max(0.0, s["success_mean"] - s["success_std"]))
+            d.line([(x0 + bar / 2, lo), (x0 + bar / 2, hi)], fill="black", width=2)
+        d.text((x0, y - 14), f"{100 * s['success_mean']:.0f}", fill="black")
+        label = Image.new("RGB", (140, 14), "white")
+        ImageDraw.Draw(label).text((0, 0), t, fill="black")
+        img.paste(label.rotate(90, expand=True), (int(x0 + bar / 2 - 7), top + height + 6))
+    d.text((left, 8), f"success per task (mean over {summary['runs']} run(s))", fill="black")
+    img.save(path)
+
+
+def evaluate_checkpoint(
+    checkpoint: str | os.PathLike, tasks: list[str], out_dir: str | os.PathLike, episodes: int = 25, runs: int = 1,
+    seed: int = 0, workers: int = 1, num_ghost_points: int | None = None, camera_noise: float = 0.0,
+    videos: bool = False, image_size: int | None = None, max_keyposes: int = 25,
+) -> dict:
+    """Evaluate a checkpoint; write results.json, report.md, success.png into ``out_dir``; return the results."""
+    from act3d.model import Act3DConfig
+    from act3d.sim.env import EnvConfig
+    from act3d.sim.evaluate import evaluate
+
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs}")
+    path = resolve_checkpoint(checkpoint)
+    model_config = Act3DConfig.load(path / "config.json")
+    size = image_size or int(model_config.extra.get("image_size", [128])[0])
+    config = EnvConfig(image_size=size, camera_noise=camera_noise)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for r in range(runs):
+        factory = CheckpointPolicy(str(path), num_ghost_points, seed=seed + r)
+        print(f"evaluation run {r + 1}/{runs}: {len(tasks)} task(s) x {episodes} episodes", flush=True)
+        results.append(evaluate(
+            factory, tasks, episodes=episodes, seed=seed + r * episodes, workers=workers, config=config,
+            max_keyposes=max_keyposes,
+            video_dir=str(out / "videos" / f"run{r}") if videos else None,
+        ))
+    summary = summarize_runs(results)
+    report = {"checkpoint": str(path), "episodes": episodes, "runs": runs, "seed": seed, "workers": workers,
+              "num_ghost_points": num_ghost_points or model_config.num_ghost_points_eval,
+              "camera_noise": camera_noise, "image_size": size, "max_keyposes": max_keyposes,
+              "summary": summary, "results": results}
+    _write_atomic(out / "results.json", json.dumps(report, indent=2, default=str))
+    _write_atomic(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary))
+    bar_chart(summary, out / "success.png")
+    return report
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _run(args) -> int:
+    from act3d.sim.commands import _tasks
+
+    report = evaluate_checkpoint(
+        args.checkpoint, _tasks(args.tasks), args.out, episodes=args.episodes, runs=args.runs, seed=args.seed,
+        workers=args.workers, num_ghost_points=args.ghost_points, camera_noise=args.camera_noise, videos=args.videos,
+        image_size=args.image_size, max_keyposes=args.max_keyposes,
+    )
+    print(markdown_table(report["summary"]))
+    print(f"report: {Path(args.out) / 'report.md'}  results: {Path(args.out) / 'results.json'}  "
+          f"chart: {Path(args.out) / 'success.png'}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("eval", help="evaluate a checkpoint in the simulation benchmark")
+    p.add_argument("checkpoint", help="pretrained_model folder, checkpoints/<step> folder, or training output folder")
+    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (see `act3d sim list`)")
+    p.add_argument("--episodes", type=int, default=25, help="episodes per task per run")
+    p.add_argument("--runs", type=int, default=1, help="repeated runs (mean and std are reported)")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds are disjoint from training)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes")
+    p.add_argument("--ghost-points", type=int, default=None, help="inference ghost points (default: the config's)")
+    p.add_argument("--camera-noise", type=float, default=0.0, help="random camera displacement std, metres")
+    p.add_argument("--image-size", type=int, default=None, help="render size (default: the checkpoint's)")
+    p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most")
+    p.add_argument("--videos", action="store_true", help="write a GIF per episode")
+    p.add_argument("--out", default="outputs/eval", help="output folder")
+    p.set_defaults(func=_run)
