@@ -157,10 +157,10 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def _run(args) -> int:
-    from act3d.sim.commands import _tasks
+    from act3d.sim.commands import parse_tasks
 
     report = evaluate_checkpoint(
-        args.checkpoint, _tasks(args.tasks), args.out, episodes=args.episodes, runs=args.runs, seed=args.seed,
+        args.checkpoint, parse_tasks(args.tasks), args.out, episodes=args.episodes, runs=args.runs, seed=args.seed,
         workers=args.workers, num_ghost_points=args.ghost_points, camera_noise=args.camera_noise, videos=args.videos,
         image_size=args.image_size, max_keyposes=args.max_keyposes,
     )

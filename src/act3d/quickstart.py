@@ -80,9 +80,9 @@ def quickstart(out: str | Path = "outputs/quickstart", tasks: list[str] | None =
 
 
 def _run(args) -> int:
-    from act3d.sim.commands import _tasks
+    from act3d.sim.commands import parse_tasks
 
-    quickstart(args.out, _tasks(args.tasks), args.demos, args.episodes, args.workers, args.set)
+    quickstart(args.out, parse_tasks(args.tasks), args.demos, args.episodes, args.workers, args.set)
     return 0
 
 

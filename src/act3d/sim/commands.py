@@ -1,0 +1,109 @@
+"""``act3d sim``: list the tasks, record expert demonstrations, evaluate a policy."""
+
+from __future__ import annotations
+
+import importlib
+import json
+
+
+def parse_tasks(spec: str) -> list[str]:
+    from act3d.sim.tasks import TASKS, get_task
+
+    names = sorted(TASKS) if spec == "all" else [t.strip() for t in spec.split(",") if t.strip()]
+    if not names:
+        raise ValueError("--tasks: give task names separated by commas, or 'all'")
+    for n in names:
+        get_task(n)
+    return names
+
+
+def _env_config(args):
+    from act3d.sim.env import EnvConfig
+
+    if args.image_size < 16:
+        raise ValueError(f"--image-size must be >= 16, got {args.image_size}")
+    return EnvConfig(image_size=args.image_size, camera_noise=getattr(args, "camera_noise", 0.0))
+
+
+def _list(args) -> int:
+    from act3d.sim.tasks import TASKS
+
+    for name, task in TASKS.items():
+        print(f"{name}  ({len(task.variations)} variations)")
+        print(f"  variations: {', '.join(task.variations)}")
+        print(f"  example:    {task.example_instruction(0)!r}")
+    return 0
+
+
+def _demos(args) -> int:
+    from act3d.sim.record import record_demos
+
+    stats = record_demos(parse_tasks(args.tasks), args.episodes, args.out, args.seed, args.workers, _env_config(args))
+    print(f"{'task':<26}{'ok':>5}{'tried':>7}{'rate':>8}{'keypose mismatch':>18}  failures")
+    for task, s in stats.items():
+        print(f"{task:<26}{s['succeeded']:>5}{s['attempted']:>7}{s['success_rate']:>8.1%}"
+              f"{s['keypose_mismatches']:>18}  {s['failures'] or '-'}")
+    print(f"wrote {sum(s['succeeded'] for s in stats.values())} demos to {args.out}")
+    return 0
+
+
+def _load_policy(spec: str):
+    """``expert`` or ``package.module:factory`` (a callable(env) -> policy, or a policy object)."""
+    if spec == "expert":
+        from act3d.sim.experts import expert_factory
+
+        return expert_factory
+    if ":" not in spec:
+        raise ValueError(f"--policy must be 'expert' or 'package.module:attribute', got {spec!r}")
+    module, attr = spec.split(":", 1)
+    return getattr(importlib.import_module(module), attr)
+
+
+def _eval(args) -> int:
+    from act3d.sim.evaluate import evaluate
+
+    policy = _load_policy(args.policy)
+    res = evaluate(
+        policy, parse_tasks(args.tasks), args.episodes, args.seed, args.workers, args.max_keyposes, _env_config(args),
+        args.video_dir, cameras=not args.no_cameras,
+    )
+    print(f"{'task':<26}{'success':>9}{'planner fail':>14}{'policy fail':>13}  per variation")
+    for task, r in res["tasks"].items():
+        per_var = " ".join(f"{v}:{x['successes']}/{x['episodes']}" for v, x in r["variations"].items())
+        print(f"{task:<26}{r['success_rate']:>9.1%}{r['planner_failures']:>14}{r['policy_failures']:>13}  {per_var}")
+    print(f"mean success {res['mean_success_rate']:.1%}")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(res, f, indent=1)
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sim", help="simulated benchmark: tasks, expert demos, evaluation")
+    sub = p.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    ls = sub.add_parser("list", help="print every task, its variations and an example instruction")
+    ls.set_defaults(func=_list)
+
+    def common(q, episodes_help):
+        q.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (default)")
+        q.add_argument("--episodes", type=int, default=10, help=episodes_help)
+        q.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+        q.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+        q.add_argument("--image-size", type=int, default=128, help="square camera resolution (default 128)")
+
+    d = sub.add_parser("demos", help="record expert demonstrations into an HDF5 file")
+    common(d, "episodes per task (default 10); failed expert episodes are discarded and counted")
+    d.add_argument("--out", required=True, help="HDF5 file to create or append to")
+    d.set_defaults(func=_demos)
+
+    e = sub.add_parser("eval", help="evaluate a policy on evaluation seeds (disjoint from training seeds)")
+    common(e, "episodes per task (default 10)")
+    e.add_argument("--policy", default="expert", help="'expert' or 'package.module:factory' (factory(env) -> policy)")
+    e.add_argument("--max-keyposes", type=int, default=25, help="decisions per episode (default 25)")
+    e.add_argument("--camera-noise", type=float, default=0.0, help="std (m) of random camera displacement")
+    e.add_argument("--video-dir", default=None, help="write one GIF per episode here")
+    e.add_argument("--no-cameras", action="store_true", help="do not render (privileged policies only)")
+    e.add_argument("--out", default=None, help="write the full results as JSON here")
+    e.set_defaults(func=_eval)

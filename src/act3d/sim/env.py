@@ -1,0 +1,117 @@
+"""One task's simulated episode: reset from a seed, observe (four RGB-D views + proprioception),
+execute keyposes, latch success (checked after every control step)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from act3d.sim.cameras import DEFAULT_CAMERAS, CameraRenderer, CameraSpec, perturb_cameras, set_camera_pose
+from act3d.sim.controller import ControlConfig
+from act3d.sim.executor import ExecutionResult, KeyposeExecutor
+from act3d.sim.planner import PlannerConfig
+from act3d.sim.scene import Scene, build_model
+from act3d.sim.tasks import get_task
+from act3d.types import Keypose, Observation
+
+#: Evaluation seeds start here, so they never meet training seeds (0 .. EVAL_SEED_OFFSET - 1).
+EVAL_SEED_OFFSET = 1_000_000
+
+
+@dataclass
+class EnvConfig:
+    """image_size: square render resolution in pixels (128 on CPU, 256 as in the paper).
+    camera_noise: std (metres) of a random per-episode offset of the fixed cameras' positions
+    (0 = calibrated default viewpoints); their look-at targets move by half of it."""
+
+    image_size: int = 128
+    cameras: tuple[CameraSpec, ...] = DEFAULT_CAMERAS
+    camera_noise: float = 0.0
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+
+
+class SimEnv:
+    """``reset(seed, variation)`` -> :class:`Observation`; ``step(keypose)`` -> :class:`ExecutionResult`.
+
+    ``gripper_open`` (observations and demos) is the commanded gripper state; ``success`` latches
+    the first control step at which the task's condition holds.
+    """
+
+    def __init__(self, task: str, config: EnvConfig | None = None):
+        self.config = config or EnvConfig()
+        self.task = get_task(task)()
+        self.task_name = task
+        self.scene = Scene(build_model(self.task.objects_xml(), self.config.cameras))
+        self.executor = KeyposeExecutor(self.scene, self.config.planner, self.config.control)
+        self.executor.on_step = self._on_step
+        self.step_listeners: list[Callable[[SimEnv], None]] = []
+        self._renderer: CameraRenderer | None = None
+        self.instructions: list[str] = []
+        self.variation = 0
+        self.seed = 0
+        self.success = False
+
+    @property
+    def instruction(self) -> str:
+        return self.instructions[0]
+
+    @property
+    def num_variations(self) -> int:
+        return len(self.task.variations)
+
+    def reset(self, seed: int, variation: int | None = None, cameras: bool = True) -> Observation:
+        """New episode: objects placed from ``seed``; ``variation`` None = drawn from the seed.
+        ``cameras=False`` returns the observation without rendering (proprioception only)."""
+        rng = np.random.default_rng(seed)
+        if variation is None:
+            variation = int(rng.integers(self.num_variations))
+        if not 0 <= variation < self.num_variations:
+            raise ValueError(f"variation must be in [0, {self.num_variations}) for {self.task_name}, got {variation}")
+        self.seed, self.variation = seed, variation
+        if self.config.camera_noise > 0:
+            specs = perturb_cameras(self.config.cameras, rng, self.config.camera_noise, self.config.camera_noise / 2)
+        else:
+            specs = self.config.cameras
+        for spec in specs:
+            set_camera_pose(self.scene.model, spec)
+        self.scene.reset_robot()
+        args = self.task.reset(self.scene, rng, variation)
+        self.scene.forward()
+        self.instructions = self.task.instructions(args)
+        self.executor.reset(seed)
+        # let objects settle on the table before the episode starts
+        for _ in range(10):
+            self.executor.controller.hold_step()
+        self.success = bool(self.task.success(self.scene))
+        return self.observe(cameras)
+
+    def _on_step(self, _executor: KeyposeExecutor) -> None:
+        if not self.success and self.task.success(self.scene):
+            self.success = True
+        for listener in self.step_listeners:
+            listener(self)
+
+    def step(self, keypose: Keypose) -> ExecutionResult:
+        return self.executor.execute(keypose)
+
+    def render(self) -> dict:
+        """Camera name -> :class:`act3d.types.CameraObservation` of the current state."""
+        if self._renderer is None:
+            s = self.config.image_size
+            self._renderer = CameraRenderer(self.scene.model, [c.name for c in self.config.cameras], s, s)
+        return self._renderer.render(self.scene.data)
+
+    def observe(self, cameras: bool = True) -> Observation:
+        pos, quat = self.scene.ee_pose()
+        return Observation(
+            cameras=self.render() if cameras else {}, instruction=self.instruction, ee_position=pos,
+            ee_quat=quat, gripper_open=float(self.executor.gripper_open),
+        )
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

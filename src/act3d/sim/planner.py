@@ -1,0 +1,306 @@
+"""Motion planning for the Panda: inverse kinematics (mink) on the grip site, a straight-line path
+first, otherwise OMPL's RRTConnect in 7-D joint space, both checked for collisions with MuJoCo on a
+scratch ``MjData``.
+
+Collision rule: a configuration is invalid when a robot geom (or an object held in the gripper)
+penetrates something by more than ``penetration_tol`` metres, except (a) contacts inside the gripper,
+(b) geom pairs already touching at the start of the motion (resting / grasp contacts), and
+(c) with ``ignore_collisions``, any contact of the gripper or the held object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mink
+import mujoco
+import numpy as np
+
+from act3d.geometry import quat_angle, quat_to_matrix, quat_xyzw_to_wxyz
+from act3d.sim.scene import HOME_QPOS, Scene
+
+
+class PlanningError(Exception):
+    """A target that cannot be reached or planned to; ``reason`` is a short machine-readable tag."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass
+class PlannerConfig:
+    """Tolerances (metres / radians), budgets (seconds) and resolutions."""
+
+    ik_position_tol: float = 1e-3
+    ik_rotation_tol: float = 1e-2
+    ik_iterations: int = 150
+    ik_random_seeds: int = 10
+    posture_cost: float = 1e-3
+    line_step: float = 0.01  # Cartesian metres between straight-line IK waypoints
+    line_rot_step: float = 0.08  # radians between straight-line IK waypoints
+    max_joint_jump: float = 0.25  # radians between consecutive straight-line waypoints
+    check_step: float = 0.02  # radians between collision checks along a joint-space segment
+    penetration_tol: float = 1e-3
+    rrt_timeout: float = 3.0
+    rrt_range: float = 0.5
+    limit_margin: float = 0.03  # radians kept clear of the joint limits (MuJoCo's limits are soft)
+    preferred_clearance: float = 0.15  # radians: IK goals closer to a joint limit rank last
+    line_clearance: float = 0.03  # radians: a straight line coming closer to a joint limit is rejected
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
+    d = float(np.dot(q0, q1))
+    if d < 0:
+        q1, d = -q1, -d
+    if d > 0.9995:
+        q = q0 + t * (q1 - q0)
+        return q / np.linalg.norm(q)
+    th = np.arccos(d)
+    return (np.sin((1 - t) * th) * q0 + np.sin(t * th) * q1) / np.sin(th)
+
+
+class MotionPlanner:
+    """Plans joint paths (N, 7) for :class:`Scene`'s arm. Deterministic given ``seed``."""
+
+    def __init__(self, scene: Scene, config: PlannerConfig | None = None, seed: int = 0):
+        self.scene = scene
+        self.config = config or PlannerConfig()
+        self.rng = np.random.default_rng(seed)
+        self._scratch = mujoco.MjData(scene.model)
+        self._ik_conf = mink.Configuration(scene.model)
+        self._frame_task = mink.FrameTask("gripper0_grip_site", "site", position_cost=1.0, orientation_cost=0.5)
+        self._posture = mink.PostureTask(scene.model, cost=self.config.posture_cost)
+        self._limits = [mink.ConfigurationLimit(scene.model)]
+        m = scene.model
+        scalar = [j for j in range(m.njnt) if m.jnt_limited[j] and m.jnt_type[j] in (2, 3)]  # slide, hinge
+        self._limited_qpos = m.jnt_qposadr[scalar]
+        self._limited_range = m.jnt_range[scalar]
+        self._robot = set(scene.robot_geoms.tolist())
+        self._gripper = set(scene.gripper_geoms.tolist())
+        self._held: tuple[int, np.ndarray] | None = None  # (free joint qpos address, T_hand_object)
+        self._held_geoms: set[int] = set()
+        self._allowed: set[tuple[int, int]] = set()
+        self._ignore = False
+
+    def seed(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    # -- inverse kinematics ---------------------------------------------------------------------
+    def ik(self, position: np.ndarray, quat_xyzw: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
+        """Joint angles (7,) putting the grip site at the pose, or None if not converged."""
+        cfg, sc = self.config, self.scene
+        q = self.scene.data.qpos.copy()
+        q[sc.arm_qpos] = q_seed
+        # MuJoCo's soft limits let joints (a closed drawer, a pressed finger) sit a hair outside them
+        q[self._limited_qpos] = np.clip(q[self._limited_qpos], *self._limited_range.T)
+        self._ik_conf.update(q)
+        target = mink.SE3.from_rotation_and_translation(
+            mink.SO3(quat_xyzw_to_wxyz(np.asarray(quat_xyzw, dtype=np.float64))), np.asarray(position, float)
+        )
+        self._frame_task.set_target(target)
+        self._posture.set_target(q)
+        R_target = quat_to_matrix(quat_xyzw)
+        for _ in range(cfg.ik_iterations):
+            try:
+                vel = mink.solve_ik(
+                    self._ik_conf, [self._frame_task, self._posture], 1.0, "quadprog", damping=1e-4,
+                    limits=self._limits,
+                )
+            except (AssertionError, ValueError):  # infeasible QP (a seed outside the limits)
+                return None
+            self._ik_conf.integrate_inplace(vel, 1.0)
+            d = self._ik_conf.data
+            pos_err = np.linalg.norm(d.site_xpos[sc.grip_site] - position)
+            R = d.site_xmat[sc.grip_site].reshape(3, 3)
+            rot_err = np.arccos(np.clip((np.trace(R_target.T @ R) - 1) / 2, -1, 1))
+            if pos_err < cfg.ik_position_tol and rot_err < cfg.ik_rotation_tol:
+                qa = self._ik_conf.q[sc.arm_qpos].copy()
+                lo, hi = sc.arm_limits[:, 0] + cfg.limit_margin / 2, sc.arm_limits[:, 1] - cfg.limit_margin / 2
+                return qa if np.all(qa >= lo) and np.all(qa <= hi) else None
+        return None
+
+    def ik_candidates(self, position, quat_xyzw, q_current) -> list[np.ndarray]:
+        """IK solutions from the current configuration, home and random seeds (a second, larger
+        batch of random seeds only when the first finds nothing), best first: clear of the joint
+        limits, then nearest to ``q_current``."""
+        lo, hi = self.scene.arm_limits[:, 0], self.scene.arm_limits[:, 1]
+        n = self.config.ik_random_seeds
+        sols: list[np.ndarray] = []
+        for seeds in ([q_current, HOME_QPOS] + [self.rng.uniform(lo, hi) for _ in range(n)],
+                      [self.rng.uniform(lo, hi) for _ in range(2 * n)]):
+            for s in seeds:
+                q = self.ik(position, quat_xyzw, s)
+                if q is not None and not any(np.max(np.abs(q - o)) < 1e-2 for o in sols):
+                    sols.append(q)
+            if sols:
+                break
+        return sorted(sols, key=lambda q: (self.clearance(q) < self.config.preferred_clearance,
+                                           float(np.max(np.abs(q - q_current)))))
+
+    def clearance(self, q: np.ndarray) -> float:
+        """Smallest distance (radians) of arm configuration ``q`` to a joint limit."""
+        lim = self.scene.arm_limits
+        return float(np.min(np.minimum(q - lim[:, 0], lim[:, 1] - q)))
+
+    # -- collision checking ---------------------------------------------------------------------
+    def _contacts(self, q: np.ndarray) -> set[tuple[int, int]]:
+        """Geom pairs (robot or held object first) penetrating at arm configuration ``q``."""
+        m, d, sc = self.scene.model, self._scratch, self.scene
+        d.qpos[sc.arm_qpos] = q
+        if self._held is not None:
+            mujoco.mj_kinematics(m, d)
+            adr, T_ho = self._held
+            hand = sc.model.body("gripper0_right_gripper").id
+            T_wh = np.eye(4)
+            T_wh[:3, :3] = d.xmat[hand].reshape(3, 3)
+            T_wh[:3, 3] = d.xpos[hand]
+            T = T_wh @ T_ho
+            quat = np.empty(4)
+            mujoco.mju_mat2Quat(quat, T[:3, :3].reshape(-1))
+            d.qpos[adr:adr + 3] = T[:3, 3]
+            d.qpos[adr + 3:adr + 7] = quat
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        mover = self._robot | self._held_geoms
+        out = set()
+        for c in d.contact[: d.ncon]:
+            if c.dist > -self.config.penetration_tol:
+                continue
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if g2 in mover and g1 not in mover:
+                g1, g2 = g2, g1
+            if g1 not in mover:
+                continue  # the environment touching itself
+            grip = self._gripper | self._held_geoms
+            if g1 in grip and g2 in grip:
+                continue
+            if self._ignore and g1 in grip:
+                continue
+            out.add((g1, g2))
+        return out
+
+    def valid(self, q: np.ndarray) -> bool:
+        """True when arm configuration ``q`` (7,) is within limits and collision-free."""
+        lo, hi = self.scene.arm_limits[:, 0], self.scene.arm_limits[:, 1]
+        if np.any(q < lo - 1e-6) or np.any(q > hi + 1e-6):
+            return False
+        return not (self._contacts(q) - self._allowed)
+
+    def segment_valid(self, qa: np.ndarray, qb: np.ndarray) -> bool:
+        n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / self.config.check_step)))
+        return all(self.valid(qa + (qb - qa) * (i / n)) for i in range(1, n + 1))
+
+    def prepare(self, ignore_collisions: bool, held_body: int | None) -> None:
+        """Snapshot the world, attach a held object, and allow the contacts present at the start."""
+        sc = self.scene
+        self._scratch.qpos[:] = sc.data.qpos
+        self._scratch.qvel[:] = 0
+        self._ignore = ignore_collisions
+        self._held, self._held_geoms = None, set()
+        if held_body is not None:
+            jnt = sc.model.body_jntadr[held_body]
+            hand = sc.data.body("gripper0_right_gripper")
+            obj = sc.data.xpos[held_body], sc.data.xmat[held_body].reshape(3, 3)
+            T_wh, T_wo = np.eye(4), np.eye(4)
+            T_wh[:3, :3], T_wh[:3, 3] = hand.xmat.reshape(3, 3), hand.xpos
+            T_wo[:3, :3], T_wo[:3, 3] = obj[1], obj[0]
+            self._held = (int(sc.model.jnt_qposadr[jnt]), np.linalg.inv(T_wh) @ T_wo)
+            self._held_geoms = {g for g in range(sc.model.ngeom) if sc.model.geom_bodyid[g] == held_body}
+        self._allowed = set()
+        self._allowed = self._contacts(sc.arm_q())
+
+    # -- paths ----------------------------------------------------------------------------------
+    def straight_line(self, position, quat_xyzw, q_start) -> np.ndarray | None:
+        """Cartesian straight line (linear position, slerped orientation) as joint waypoints, or None."""
+        cfg = self.config
+        p0, q0 = self.scene.ee_pose()
+        dist = float(np.linalg.norm(np.asarray(position) - p0))
+        ang = float(quat_angle(q0, quat_xyzw))
+        n = max(1, int(np.ceil(max(dist / cfg.line_step, ang / cfg.line_rot_step))))
+        path, q = [q_start], q_start
+        quat_xyzw = np.asarray(quat_xyzw, dtype=np.float64)
+        for i in range(1, n + 1):
+            t = i / n
+            qi = self.ik(p0 + t * (np.asarray(position) - p0), _slerp(q0, quat_xyzw, t), q)
+            if qi is None or np.max(np.abs(qi - q)) > cfg.max_joint_jump or not self.segment_valid(q, qi):
+                return None
+            if self.clearance(qi) < cfg.line_clearance:
+                return None  # heading into a joint limit: a goal from several IK seeds does better
+            path.append(qi)
+            q = qi
+        return np.array(path)
+
+    def rrt_connect(self, q_start: np.ndarray, q_goal: np.ndarray) -> np.ndarray | None:
+        """OMPL RRTConnect in joint space, then deterministic shortcutting; (N, 7) or None."""
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+
+        # Re-seeding per call makes every plan reproducible (OMPL complains that sampling already
+        # started, but new planners do draw from the re-seeded generator): silence it.
+        ou.setLogLevel(ou.LOG_NONE)
+        ou.RNG.setSeed(int(self.rng.integers(1, 2**31 - 1)))
+        space = ob.RealVectorStateSpace(7)
+        bounds = ob.RealVectorBounds(7)
+        for i, (lo, hi) in enumerate(self.scene.arm_limits):
+            bounds.setLow(i, float(lo))
+            bounds.setHigh(i, float(hi))
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+        ss.setStateValidityChecker(lambda s: self.valid(np.array([s[i] for i in range(7)])))
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(self.config.check_step / space.getMaximumExtent())
+        start, goal = space.allocState(), space.allocState()
+        for i in range(7):
+            start[i], goal[i] = float(q_start[i]), float(q_goal[i])
+        ss.setStartAndGoalStates(start, goal)
+        planner = og.RRTConnect(si)
+        planner.setRange(self.config.rrt_range)
+        ss.setPlanner(planner)
+        if not ss.solve(self.config.rrt_timeout) or not ss.haveExactSolutionPath():
+            return None
+        states = ss.getSolutionPath().getStates()
+        path = np.array([[s[i] for i in range(7)] for s in states])
+        return self.shortcut(path)
+
+    def shortcut(self, path: np.ndarray) -> np.ndarray:
+        """Greedy shortcutting: from each waypoint jump to the farthest one reachable in a line."""
+        out, i = [path[0]], 0
+        while i < len(path) - 1:
+            j = len(path) - 1
+            while j > i + 1 and not self.segment_valid(path[i], path[j]):
+                j -= 1
+            out.append(path[j])
+            i = j
+        return np.array(out)
+
+    def plan(
+        self, position: np.ndarray, quat_xyzw: np.ndarray, ignore_collisions: bool = False,
+        held_body: int | None = None,
+    ) -> tuple[np.ndarray, str]:
+        """Joint path (N, 7) from the current configuration to the grip-site pose, and the method
+        that found it: ``line`` (Cartesian straight line), ``joint_line`` (straight in joint space to
+        an IK goal) or ``rrt``.
+
+        Raises :class:`PlanningError` with reason ``ik_failed`` (unreachable), ``goal_in_collision``
+        or ``no_path``.
+        """
+        self.prepare(ignore_collisions, held_body)
+        q_start = self.scene.arm_q()
+        line = self.straight_line(position, quat_xyzw, q_start)
+        if line is not None:
+            return line, "line"
+        goals = self.ik_candidates(position, quat_xyzw, q_start)
+        if not goals:
+            raise PlanningError("ik_failed", f"no IK solution for position {np.round(position, 3).tolist()}")
+        goals = [g for g in goals if self.valid(g)]
+        if not goals:
+            raise PlanningError("goal_in_collision", "every IK solution collides")
+        for g in goals[:3]:
+            if self.segment_valid(q_start, g):
+                return np.array([q_start, g]), "joint_line"
+            path = self.rrt_connect(q_start, g)
+            if path is not None:
+                return path, "rrt"
+        raise PlanningError("no_path", "RRTConnect found no collision-free path")

@@ -1,0 +1,164 @@
+"""What every task provides, and the helpers tasks share (colours, placement, grasp orientations,
+MJCF snippets). Positions are metres in the world (= robot base) frame; the table top is at
+``TABLE_TOP_Z``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from act3d.geometry import matrix_to_quat, quat_from_axis_angle, quat_to_matrix
+from act3d.sim.scene import TABLE_TOP_Z, Scene
+from act3d.types import Keypose
+
+#: Colour names and RGBA, as in RLBench's colour variations.
+COLORS: dict[str, tuple[float, float, float, float]] = {
+    "red": (0.85, 0.1, 0.1, 1.0),
+    "green": (0.1, 0.7, 0.15, 1.0),
+    "blue": (0.1, 0.25, 0.9, 1.0),
+    "yellow": (0.95, 0.85, 0.1, 1.0),
+    "purple": (0.55, 0.15, 0.7, 1.0),
+    "orange": (1.0, 0.5, 0.05, 1.0),
+}
+COLOR_NAMES = tuple(COLORS)
+
+#: Region of the table the robot reaches comfortably (x, y ranges, metres).
+WORKSPACE = ((0.40, 0.68), (-0.25, 0.25))
+
+#: Grip-site orientation pointing straight down with zero yaw (fingers open along world y).
+_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def top_down_quat(yaw: float) -> np.ndarray:
+    """(4,) xyzw grip orientation pointing down; fingers open along (-sin yaw, cos yaw, 0)."""
+    return matrix_to_quat(rot_z(yaw) @ _DOWN)
+
+
+def grasp_yaw(object_yaw: float, symmetry: float = np.pi / 2) -> float:
+    """Gripper yaw closing across an object whose x axis is at ``object_yaw``, folded by the
+    object's rotational ``symmetry`` (and the gripper's own pi) into the range nearest zero."""
+    period = min(symmetry, np.pi)
+    yaw = object_yaw - np.pi / 2
+    return float((yaw + period / 2) % period - period / 2)
+
+
+def yaw_of(quat_xyzw: np.ndarray) -> float:
+    """Rotation about world z of a body's x axis, radians."""
+    R = quat_to_matrix(quat_xyzw)
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def z_quat(yaw: float) -> np.ndarray:
+    return quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), yaw)
+
+
+def sample_positions(
+    rng: np.random.Generator, n: int, min_dist: float, region=WORKSPACE, avoid=(), tries: int = 1000
+) -> list[np.ndarray]:
+    """``n`` table positions (2,) at least ``min_dist`` apart (and from ``avoid`` points)."""
+    out: list[np.ndarray] = []
+    for _ in range(tries):
+        p = np.array([rng.uniform(*region[0]), rng.uniform(*region[1])])
+        if all(np.linalg.norm(p - q) >= min_dist for q in list(out) + [np.asarray(a)[:2] for a in avoid]):
+            out.append(p)
+            if len(out) == n:
+                return out
+    raise RuntimeError(f"could not place {n} objects {min_dist} m apart")
+
+
+def box_body(name: str, half: float | tuple, rgba=(0.5, 0.5, 0.5, 1), free: bool = True, mass: float = 0.05,
+             pos=(0.0, 0.0, -1.0)) -> str:
+    """MJCF for a (free) box body ``name`` with geom ``name``_geom."""
+    size = " ".join(str(v) for v in (half if isinstance(half, tuple) else (half, half, half)))
+    rgba = " ".join(str(v) for v in rgba)
+    joint = "<freejoint/>" if free else ""
+    return (
+        f'<body name="{name}" pos="{pos[0]} {pos[1]} {pos[2]}">{joint}'
+        f'<geom name="{name}_geom" type="box" size="{size}" rgba="{rgba}" mass="{mass}" '
+        f'friction="1 0.005 0.0001" condim="4"/></body>'
+    )
+
+
+def keypose(position, quat, gripper_open: bool, ignore_collisions: bool = False) -> Keypose:
+    return Keypose(np.asarray(position, dtype=np.float64), np.asarray(quat, dtype=np.float64),
+                   bool(gripper_open), bool(ignore_collisions))
+
+
+def pick_keyposes(position: np.ndarray, yaw: float, approach: float = 0.12, lift: float = 0.15,
+                  grasp_depth: float = 0.0) -> list[Keypose]:
+    """Top-down pick: above (open), down (open), close, lift (closed). 4 keyposes."""
+    q = top_down_quat(yaw)
+    p = np.asarray(position, dtype=np.float64) + [0, 0, -grasp_depth]
+    return [
+        keypose(p + [0, 0, approach], q, True),
+        keypose(p, q, True),
+        keypose(p, q, False),
+        keypose(p + [0, 0, lift], q, False),
+    ]
+
+
+def place_keyposes(position: np.ndarray, yaw: float, approach: float = 0.1, retreat: float = 0.1,
+                   ignore_collisions: bool = False) -> list[Keypose]:
+    """Top-down place: above (closed), down (closed), open, retreat up (open). 4 keyposes."""
+    q = top_down_quat(yaw)
+    p = np.asarray(position, dtype=np.float64)
+    return [
+        keypose(p + [0, 0, approach], q, False),
+        keypose(p, q, False, ignore_collisions),
+        keypose(p, q, True, ignore_collisions),
+        keypose(p + [0, 0, retreat], q, True),
+    ]
+
+
+class Task:
+    """One benchmark task. Subclasses set ``name``, ``templates`` and ``variations`` and implement
+    :meth:`objects_xml`, :meth:`reset`, :meth:`expert` and :meth:`success`.
+
+    ``variations``: human-readable description of each variation (its index is the variation id).
+    ``templates``: instruction templates formatted with the keyword arguments :meth:`reset` returns.
+    """
+
+    name: ClassVar[str] = ""
+    templates: ClassVar[tuple[str, ...]] = ()
+    variations: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def objects_xml(cls) -> str:
+        """MJCF ``<body>`` elements of every object any variation may use (compiled once)."""
+        raise NotImplementedError
+
+    def reset(self, scene: Scene, rng: np.random.Generator, variation: int) -> dict:
+        """Place and colour the objects for a new episode; returns the template arguments."""
+        raise NotImplementedError
+
+    def expert(self, scene: Scene) -> list[Keypose]:
+        """The scripted keyposes solving the episode, from privileged state (called after reset)."""
+        raise NotImplementedError
+
+    def success(self, scene: Scene) -> bool:
+        raise NotImplementedError
+
+    def instructions(self, args: dict) -> list[str]:
+        return [t.format(**args) for t in self.templates]
+
+    @classmethod
+    def example_instruction(cls, variation: int = 0) -> str:
+        """An instruction for ``variation`` without a scene (for listings)."""
+        return cls.templates[0].format(**cls.variation_args(variation))
+
+    @classmethod
+    def variation_args(cls, variation: int) -> dict:
+        raise NotImplementedError
+
+    # -- shared -------------------------------------------------------------------------------
+    @staticmethod
+    def on_table(half_height: float) -> float:
+        """z of an object's centre resting on the table."""
+        return TABLE_TOP_Z + half_height

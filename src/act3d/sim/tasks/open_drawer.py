@@ -1,0 +1,87 @@
+"""Open the named drawer (bottom / middle / top) of a cabinet placed at a random position and yaw:
+a side grasp of the drawer's vertical handle (fingers closing horizontally, approaching pitched
+down by ``PITCH``: the Panda cannot point its hand level this low and close), then pull along the
+drawer's axis (articulated). 4 keyposes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from act3d.geometry import matrix_to_quat, quat_to_matrix
+from act3d.sim.tasks.base import TABLE_TOP_Z, Task, keypose, z_quat
+
+NAMES = ("bottom", "middle", "top")
+DEPTH, WIDTH, HEIGHT = 0.12, 0.14, 0.2  # cabinet half sizes
+DRAWER_Z = (0.13, 0.23, 0.33)  # drawer centre heights above the table
+HANDLE_OUT = 0.035  # handle axis in front of the drawer face
+OPENED = 0.1
+PITCH = 0.7  # radians below horizontal of the approach direction
+PULL = 0.13  # metres
+
+
+class OpenDrawer(Task):
+    name = "open_drawer"
+    templates = ("open the {drawer} drawer", "pull the {drawer} drawer open", "slide the {drawer} drawer out")
+    variations = tuple(f"{n} drawer" for n in NAMES)
+
+    @classmethod
+    def variation_args(cls, variation: int) -> dict:
+        return {"drawer": NAMES[variation]}
+
+    @classmethod
+    def objects_xml(cls) -> str:
+        drawers = []
+        for i, z in enumerate(DRAWER_Z):
+            hx = -DEPTH - 0.01 - HANDLE_OUT
+            drawers.append(
+                f'<body name="drawer{i}" pos="0 0 {z}">'
+                f'<joint name="drawer{i}_joint" type="slide" axis="-1 0 0" range="0 0.2" damping="5"/>'
+                f'<geom name="drawer{i}_front" type="box" pos="{-DEPTH - 0.005} 0 0" size="0.005 {WIDTH - 0.01} 0.045" '
+                f'rgba="0.75 0.6 0.4 1"/>'
+                f'<geom name="drawer{i}_bottom" type="box" pos="0 0 -0.03" size="{DEPTH - 0.01} {WIDTH - 0.02} 0.003" '
+                f'rgba="0.6 0.45 0.3 1" contype="0" conaffinity="0"/>'
+                f'<geom name="drawer{i}_handle" type="box" pos="{hx} 0 0" size="0.01 0.01 0.025" rgba="0.2 0.2 0.2 1" '
+                f'friction="2 0.01 0.0001" condim="4"/>'
+                f'<geom name="drawer{i}_post0" type="box" pos="{hx / 2 - DEPTH / 2 - 0.005} 0 0.02" '
+                f'size="{(HANDLE_OUT + 0.01) / 2} 0.005 0.005" rgba="0.2 0.2 0.2 1"/>'
+                f'<geom name="drawer{i}_post1" type="box" pos="{hx / 2 - DEPTH / 2 - 0.005} 0 -0.02" '
+                f'size="{(HANDLE_OUT + 0.01) / 2} 0.005 0.005" rgba="0.2 0.2 0.2 1"/>'
+                f"</body>"
+            )
+        cabinet = (
+            f'<body name="cabinet" pos="0 0 -1">'
+            f'<geom name="cabinet_shell" type="box" pos="0.005 0 {HEIGHT + 0.005}" size="{DEPTH} {WIDTH} {HEIGHT}" '
+            f'rgba="0.55 0.4 0.3 1"/>{"".join(drawers)}</body>'
+        )
+        excludes = "".join(f'<exclude body1="cabinet" body2="drawer{i}"/>' for i in range(len(NAMES)))
+        return cabinet + f"<contact>{excludes}</contact>"
+
+    def reset(self, scene, rng, variation):
+        self.drawer = variation
+        pos = [rng.uniform(0.8, 0.86), rng.uniform(-0.15, 0.15), TABLE_TOP_Z]
+        scene.set_fixed_body("cabinet", pos, z_quat(rng.uniform(-0.35, 0.35)))
+        return self.variation_args(variation)
+
+    def _handle(self, scene):
+        """Handle centre (3,), the drawer's inward axis (3,), the approach axis (3,) and the grasp quaternion (4,)."""
+        d = scene.data
+        g = d.geom(f"drawer{self.drawer}_handle")
+        R_cab = quat_to_matrix(scene.body_pose("cabinet")[1])
+        inward, across = R_cab[:, 0], R_cab[:, 1]
+        approach = np.cos(PITCH) * inward - np.sin(PITCH) * np.array([0.0, 0.0, 1.0])
+        R = np.stack([across, np.cross(approach, across), approach], axis=1)  # opening across, z along approach
+        return g.xpos.copy(), inward, approach, matrix_to_quat(R)
+
+    def expert(self, scene):
+        p, inward, approach, q = self._handle(scene)
+        # pre-grasp where the pull will end: the approach is then the pull reversed, so the pull
+        # stays on an arm configuration branch known to reach it
+        return [
+            keypose(p - PULL * inward, q, True),
+            keypose(p + 0.003 * approach, q, True),
+            keypose(p + 0.003 * approach, q, False),
+            keypose(p - PULL * inward, q, False, ignore_collisions=True),
+        ]
+
+    def success(self, scene) -> bool:
+        return bool(scene.joint_qpos(f"drawer{self.drawer}_joint") > OPENED)

@@ -1,0 +1,79 @@
+"""Slide the block onto the target of a named colour by pushing it with the closed gripper.
+4 keyposes; the push direction (and gripper yaw) changes per episode."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from act3d.sim.tasks.base import (
+    COLOR_NAMES,
+    COLORS,
+    TABLE_TOP_Z,
+    Task,
+    box_body,
+    keypose,
+    top_down_quat,
+    z_quat,
+)
+
+HALF = 0.025
+N_TARGETS = 2
+FINGER = 0.012  # half thickness of the closed fingers
+
+
+class SlideBlockToTarget(Task):
+    name = "slide_block_to_target"
+    templates = (
+        "slide the block to the {color} target", "push the cube onto the {color} square",
+        "slide the block onto the {color} area",
+    )
+    variations = tuple(f"{c} target" for c in COLOR_NAMES)
+
+    @classmethod
+    def variation_args(cls, variation: int) -> dict:
+        return {"color": COLOR_NAMES[variation]}
+
+    @classmethod
+    def objects_xml(cls) -> str:
+        targets = "".join(
+            f'<body name="target{i}" pos="0 0 -1"><geom name="target{i}_geom" type="box" size="0.04 0.04 0.001" '
+            f'contype="0" conaffinity="0" rgba="1 0 0 1"/></body>'
+            for i in range(N_TARGETS)
+        )
+        return box_body("block", HALF, rgba=(0.7, 0.7, 0.7, 1), mass=0.1) + targets
+
+    def reset(self, scene, rng, variation):
+        others = [c for c in COLOR_NAMES if c != COLOR_NAMES[variation]]
+        colors = [COLOR_NAMES[variation], rng.choice(others)]
+        block = np.array([rng.uniform(0.45, 0.6), rng.uniform(-0.12, 0.12)])
+        angles = rng.uniform(-np.pi, np.pi) + np.array([0.0, rng.uniform(2 * np.pi / 3, 4 * np.pi / 3)])
+        for i, (c, a) in enumerate(zip(colors, angles, strict=True)):
+            p = block + rng.uniform(0.12, 0.18) * np.array([np.cos(a), np.sin(a)])
+            scene.set_fixed_body(f"target{i}", [p[0], p[1], TABLE_TOP_Z + 0.001], z_quat(a))
+            scene.set_geom_rgba(f"target{i}_geom", COLORS[c])
+        scene.set_free_body("block", [block[0], block[1], self.on_table(HALF)], z_quat(angles[0]))
+        return self.variation_args(variation)
+
+    def expert(self, scene):
+        home, home_quat = scene.ee_pose()
+        block = scene.body_pose("block")[0]
+        target = scene.body_pose("target0")[0]
+        d = (target - block)[:2]
+        d /= np.linalg.norm(d)
+        yaw = float(np.arctan2(d[1], d[0]))
+        yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2  # fingers side by side across the push
+        q = top_down_quat(yaw)
+        z = TABLE_TOP_Z + 0.03
+        behind = np.r_[block[:2] - d * (HALF + FINGER + 0.03), z]
+        end = np.r_[target[:2] - d * (HALF + FINGER), z]
+        return [
+            keypose(home, home_quat, False),
+            keypose(behind + [0, 0, 0.1], q, False),
+            keypose(behind, q, False),
+            keypose(end, q, False, ignore_collisions=True),
+        ]
+
+    def success(self, scene) -> bool:
+        block = scene.body_pose("block")[0]
+        target = scene.body_pose("target0")[0]
+        return bool(np.linalg.norm((block - target)[:2]) < 0.03)

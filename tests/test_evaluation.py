@@ -1,0 +1,43 @@
+"""Evaluation report pieces: checkpoint resolution, run summaries, table, chart."""
+
+import pytest
+from PIL import Image
+
+from act3d.evaluation import bar_chart, markdown_table, resolve_checkpoint, summarize_runs
+
+
+def run(rates: dict) -> dict:
+    tasks = {t: {"success_rate": r, "episodes": 4, "planner_failures": 1, "policy_failures": 0}
+             for t, r in rates.items()}
+    return {"tasks": tasks, "mean_success_rate": sum(rates.values()) / len(rates)}
+
+
+def test_summary_mean_and_std_over_runs_and_table():
+    s = summarize_runs([run({"a": 1.0, "b": 0.5}), run({"a": 0.5, "b": 0.5}), run({"a": 0.75, "b": 0.5})])
+    assert s["tasks"]["a"]["success_mean"] == pytest.approx(0.75)
+    assert s["tasks"]["a"]["success_std"] == pytest.approx(0.25)
+    assert s["tasks"]["b"]["success_std"] == 0.0
+    assert s["mean_success"] == pytest.approx(0.625) and s["tasks"]["a"]["planner_failures"] == 3
+    table = markdown_table(s)
+    assert "| a | 75.0 ± 25.0 | 4 x 3 | 3 | 0 |" in table and "**62.5" in table
+
+
+def test_bar_chart_draws_bars(tmp_path):
+    s = summarize_runs([run({"a": 1.0, "b": 0.0})])
+    bar_chart(s, tmp_path / "c.png")
+    img = Image.open(tmp_path / "c.png").convert("RGB")
+    blue = sum(1 for p in img.getdata() if p == (70, 120, 200))
+    assert blue > 36 * 200  # task a's full-height bar; task b has none
+
+
+def test_resolve_checkpoint_layouts_and_error(tmp_path):
+    model = tmp_path / "run" / "checkpoints" / "000010" / "pretrained_model"
+    model.mkdir(parents=True)
+    for name in ("config.json", "model.safetensors"):
+        (model / name).write_text("{}")
+    (tmp_path / "run" / "checkpoints" / "last").symlink_to("000010")
+    assert resolve_checkpoint(model) == model.resolve()
+    assert resolve_checkpoint(model.parent) == model.resolve()
+    assert resolve_checkpoint(tmp_path / "run") == model.resolve()
+    with pytest.raises(FileNotFoundError, match="no config.json"):
+        resolve_checkpoint(tmp_path)

@@ -1,0 +1,120 @@
+"""Keypose executor: IK + straight line / RRTConnect + joint tracking + gripper."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("ompl")
+
+from act3d.geometry import quat_angle  # noqa: E402
+from act3d.sim.executor import KeyposeExecutor  # noqa: E402
+from act3d.sim.scene import TABLE_TOP_Z, Scene, build_model  # noqa: E402
+from act3d.sim.tasks.base import top_down_quat  # noqa: E402
+from act3d.types import Keypose  # noqa: E402
+
+# a wall across the table, 15 cm tall (below the gripper's rest pose), between START and GOAL
+WALL_H = 0.15
+WALL = (
+    f'<body name="wall" pos="0.5 0 {TABLE_TOP_Z + WALL_H / 2}"><geom name="wall_geom" type="box" '
+    f'size="0.15 0.01 {WALL_H / 2}" rgba="0.5 0.5 0.5 1"/></body>'
+)
+START = np.array([0.5, -0.18, TABLE_TOP_Z + 0.06])
+GOAL = np.array([0.5, 0.18, TABLE_TOP_Z + 0.06])
+
+
+@pytest.fixture(scope="module")
+def free_scene():
+    return Scene(build_model(""))
+
+
+@pytest.fixture(scope="module")
+def wall_scene():
+    return Scene(build_model(WALL))
+
+
+def _executor(scene, seed=0):
+    scene.reset_robot()
+    ex = KeyposeExecutor(scene, seed=seed)
+    ex.reset(seed)
+    return ex
+
+
+@pytest.mark.parametrize("pos,yaw", [((0.5, 0.15, 0.0), 0.6), ((0.62, -0.2, -0.06), -0.9), ((0.4, 0.0, 0.15), 0.0)])
+def test_reaches_pose_within_5mm_and_3deg(free_scene, pos, yaw):
+    ex = _executor(free_scene)
+    target_q = top_down_quat(yaw)
+    res = ex.execute(Keypose(np.array(pos), target_q, True))
+    assert res.success, res
+    p, q = free_scene.ee_pose()
+    assert np.linalg.norm(p - pos) < 0.005
+    assert np.rad2deg(quat_angle(q, target_q)) < 3.0
+    assert np.max(np.abs(free_scene.arm_qd())) < 0.1  # at rest on arrival
+
+
+def test_gripper_closes_and_opens(free_scene):
+    ex = _executor(free_scene)
+    p, q = free_scene.ee_pose()
+    assert ex.execute(Keypose(p, q, False)).success
+    assert free_scene.finger_opening() < 0.005
+    assert ex.execute(Keypose(p, q, True)).success
+    assert free_scene.finger_opening() > 0.075
+
+
+def test_planner_avoids_an_obstacle_a_straight_line_would_hit(wall_scene):
+    ex = _executor(wall_scene)
+    q = top_down_quat(0.0)
+    assert ex.execute(Keypose(START, q, True)).success
+    planner = ex.planner
+    planner.prepare(False, None)
+    assert planner.straight_line(GOAL, q, wall_scene.arm_q()) is None  # the line goes through the wall
+    touched = []
+
+    def watch(_):
+        d, m = wall_scene.data, wall_scene.model
+        wall = m.geom("wall_geom").id
+        touched.extend(c for c in d.contact[: d.ncon] if wall in (c.geom1, c.geom2))
+
+    ex.on_step = watch
+    res = ex.execute(Keypose(GOAL, q, True))
+    assert res.success and res.planner == "rrt", res
+    assert np.linalg.norm(wall_scene.ee_pose()[0] - GOAL) < 0.005
+    assert not touched
+
+
+def test_planning_is_deterministic_under_a_seed(wall_scene):
+    paths = []
+    for _ in range(2):
+        ex = _executor(wall_scene, seed=3)
+        ex.execute(Keypose(START, top_down_quat(0.0), True))
+        ex.planner.prepare(False, None)
+        paths.append(ex.planner.plan(GOAL, top_down_quat(0.0))[0])
+    assert paths[0].shape == paths[1].shape and np.allclose(paths[0], paths[1])
+
+
+def test_ignore_collisions_lets_the_gripper_touch(wall_scene):
+    ex = _executor(wall_scene)
+    above = np.array([0.5, 0.0, TABLE_TOP_Z + WALL_H + 0.1])
+    assert ex.execute(Keypose(above, top_down_quat(np.pi / 2), False)).success
+    touching = np.array([0.5, 0.0, TABLE_TOP_Z + WALL_H + 0.005])  # closed fingertips ~5 mm into the wall
+    ex.planner.prepare(False, None)
+    assert not ex.planner.valid(ex.planner.ik(touching, top_down_quat(np.pi / 2), wall_scene.arm_q()))
+    res = ex.execute(Keypose(touching, top_down_quat(np.pi / 2), False, ignore_collisions=True))
+    assert res.reason != "goal_in_collision"
+
+
+@pytest.mark.parametrize("pos,reason", [((1.6, 0.0, 0.2), "ik_failed"), ((0.5, 0.0, TABLE_TOP_Z - 0.05), None)])
+def test_unreachable_or_colliding_targets_are_reported_not_raised(free_scene, pos, reason):
+    ex = _executor(free_scene)
+    before = free_scene.arm_q()
+    res = ex.execute(Keypose(np.array(pos), top_down_quat(0.0), True))
+    assert not res.success
+    assert res.reason == reason or (reason is None and res.reason in ("ik_failed", "goal_in_collision"))
+    assert np.allclose(free_scene.arm_q(), before, atol=1e-3)  # the robot did not move
+
+
+def test_invalid_keypose_is_reported(free_scene):
+    ex = _executor(free_scene)
+    res = ex.execute(Keypose(np.array([np.nan, 0, 0]), np.array([0, 0, 0, 1.0]), True))
+    assert not res.success and res.reason == "invalid_keypose"
+    res = ex.execute(Keypose(np.array([0.5, 0, 0]), np.array([0, 0, 0, 3.0]), True))
+    assert res.reason == "invalid_keypose"

@@ -1,0 +1,87 @@
+"""Tasks: every scripted expert solves its task, keyposes are where the expert meant them, episodes
+are reproducible from their seed, and the registry explains itself."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("robosuite")
+
+from act3d.sim.env import SimEnv  # noqa: E402
+from act3d.sim.record import record_episode  # noqa: E402
+from act3d.sim.tasks import TASKS, get_task  # noqa: E402
+
+ALL = sorted(TASKS)
+
+
+def test_registry_covers_the_benchmark():
+    assert len(TASKS) >= 8
+    for name, task in TASKS.items():
+        assert task.name == name
+        assert len(task.variations) >= 2
+        assert len(task.templates) >= 1
+        assert task.example_instruction(len(task.variations) - 1)
+
+
+def test_unknown_task_lists_the_valid_ones():
+    with pytest.raises(ValueError, match="valid tasks: .*pick_and_lift"):
+        get_task("pick_up_cup")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ALL)
+def test_expert_solves_task_and_keyposes_match(task):
+    """Two seeds (two variations) per task: success, and the keypose rule recovers the expert's
+    keyposes (same count, positions within 1 cm)."""
+    env = SimEnv(task)
+    n_var = len(env.task.variations)
+    for seed, variation in ((0, 0), (1, n_var - 1)):
+        env.reset(seed, variation, cameras=False)
+        plan = env.task.expert(env.scene)
+        r = record_episode(env, seed, variation, render=False)
+        assert r.success, (task, seed, r.reason)
+        demo = r.demo
+        assert len(demo.keypose_indices) == len(plan), (task, seed)
+        err = np.linalg.norm(demo.ee_position[demo.keypose_indices] - [k.position for k in plan], axis=1)
+        assert np.all(err < 0.01), (task, seed, err)
+        grip = demo.gripper_open[demo.keypose_indices]
+        assert np.array_equal(grip, [float(k.gripper_open) for k in plan])
+
+
+def test_episode_is_reproducible_from_its_seed():
+    env = SimEnv("pick_and_lift")
+    runs = []
+    for _ in range(2):
+        r = record_episode(env, 5, render=False)
+        runs.append(r.demo)
+    assert runs[0].instructions == runs[1].instructions
+    assert np.array_equal(runs[0].joint_positions, runs[1].joint_positions)
+    placements = []
+    for seed in (5, 5, 6):
+        env.reset(seed, cameras=False)
+        placements.append(env.scene.body_pose("block0")[0])
+    assert np.allclose(placements[0], placements[1]) and not np.allclose(placements[0], placements[2])
+
+
+def test_objects_are_placed_at_random_yaw_per_episode():
+    env = SimEnv("stack_blocks")
+    quats = []
+    for seed in range(3):
+        env.reset(seed, cameras=False)
+        quats.append(env.scene.body_pose("block1")[1])
+    assert not np.allclose(quats[0], quats[1]) and not np.allclose(quats[1], quats[2])
+
+
+def test_variation_out_of_range_is_an_error():
+    env = SimEnv("reach_target")
+    with pytest.raises(ValueError, match="variation must be in"):
+        env.reset(0, variation=99)
+
+
+def test_camera_noise_moves_the_viewpoints_per_episode():
+    from act3d.sim.env import EnvConfig
+
+    env = SimEnv("reach_target", EnvConfig(image_size=32, camera_noise=0.05))
+    poses = [env.reset(seed).cameras["front"].extrinsics for seed in (0, 0, 1)]
+    assert np.allclose(poses[0], poses[1]) and not np.allclose(poses[0], poses[2])
+    assert np.allclose(env.observe().cameras["wrist"].extrinsics[:3, 3], env.scene.ee_pose()[0], atol=0.15)
