@@ -57,7 +57,7 @@ def _smoke(args: argparse.Namespace) -> int:
     infer_s = time.perf_counter() - start
     print(json.dumps({
         "trainable_parameters": model.num_trainable_parameters(),
-        "loss": {k: round(float(v), 4) for k, v in losses.items()},
+        "loss": {k: round(float(v.detach()), 4) for k, v in losses.items()},
         "predicted_position": [round(float(v), 4) for v in out.position[0]],
         "train_step_s": round(train_s, 3), "inference_s": round(infer_s, 3),
     }, indent=2))
