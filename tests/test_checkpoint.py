@@ -2,10 +2,18 @@
 
 import os
 
+import pytest
 import torch
 
 import act3d.checkpoint as ckpt_module
-from act3d.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint, read_train_config, save_checkpoint
+from act3d.checkpoint import (
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    read_train_config,
+    resolve_pretrained_model,
+    save_checkpoint,
+)
 from act3d.model import Act3D, Act3DConfig
 
 
@@ -77,3 +85,19 @@ def test_overwriting_a_step_is_atomic(tmp_path):
     path = save_checkpoint(tmp_path, 2, model, opt, {"v": 2})
     assert read_train_config(path) == {"v": 2}
     assert sorted(os.listdir(tmp_path / "checkpoints")) == ["000002", "last"]
+
+
+def test_resolve_pretrained_model_layouts_and_error(tmp_path):
+    model = tmp_path / "run" / "checkpoints" / "000010" / "pretrained_model"
+    model.mkdir(parents=True)
+    for name in ("config.json", "model.safetensors"):
+        (model / name).write_text("{}")
+    state = model.parent / "training_state"
+    state.mkdir()
+    (state / "training_step.json").write_text('{"step": 10}')
+    (tmp_path / "run" / "checkpoints" / "last").symlink_to("000010")
+    assert resolve_pretrained_model(model) == model.resolve()
+    assert resolve_pretrained_model(model.parent) == model.resolve()
+    assert resolve_pretrained_model(tmp_path / "run") == model.resolve()
+    with pytest.raises(FileNotFoundError, match="no config.json"):
+        resolve_pretrained_model(tmp_path)

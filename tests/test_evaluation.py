@@ -1,9 +1,9 @@
-"""Evaluation report pieces: checkpoint resolution, run summaries, table, chart."""
+"""Evaluation report pieces: run summaries, table, chart."""
 
 import pytest
 from PIL import Image
 
-from act3d.evaluation import bar_chart, markdown_table, resolve_checkpoint, summarize_runs
+from act3d.evaluation import bar_chart, markdown_table, summarize_runs
 
 
 def run(rates: dict) -> dict:
@@ -28,16 +28,3 @@ def test_bar_chart_draws_bars(tmp_path):
     img = Image.open(tmp_path / "c.png").convert("RGB")
     blue = sum(1 for p in img.getdata() if p == (70, 120, 200))
     assert blue > 36 * 200  # task a's full-height bar; task b has none
-
-
-def test_resolve_checkpoint_layouts_and_error(tmp_path):
-    model = tmp_path / "run" / "checkpoints" / "000010" / "pretrained_model"
-    model.mkdir(parents=True)
-    for name in ("config.json", "model.safetensors"):
-        (model / name).write_text("{}")
-    (tmp_path / "run" / "checkpoints" / "last").symlink_to("000010")
-    assert resolve_checkpoint(model) == model.resolve()
-    assert resolve_checkpoint(model.parent) == model.resolve()
-    assert resolve_checkpoint(tmp_path / "run") == model.resolve()
-    with pytest.raises(FileNotFoundError, match="no config.json"):
-        resolve_checkpoint(tmp_path)

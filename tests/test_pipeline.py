@@ -8,9 +8,9 @@ from act3d.config import load_train_config
 from act3d.evaluation import evaluate_checkpoint
 from act3d.train import train
 
-TINY = ["data.image_size=[64,64]", "data.val_fraction=0.0", "model.backbone=none", "model.embedding_dim=24",
-        "model.num_heads=2", "model.num_ghost_points_eval=300", "optim.batch_size=2", "checkpoint.every=2",
-        "log.every=1", "log.val_every=1000"]
+TINY = ["data.image_size=[64,64]", "data.val_fraction=0.0", "data.feature_cache=false", "model.backbone=none",
+        "model.embedding_dim=24", "model.num_heads=2", "model.num_ghost_points_eval=300", "optim.batch_size=2",
+        "checkpoint.every=2", "log.every=1", "log.val_every=1000"]
 
 
 @pytest.mark.slow

@@ -69,6 +69,21 @@ def latest_checkpoint(output_dir: str | os.PathLike) -> Path | None:
     return found[-1] if found else None
 
 
+def resolve_pretrained_model(path: str | os.PathLike) -> Path:
+    """A ``pretrained_model`` folder (config.json + model.safetensors) from: that folder, a
+    ``checkpoints/<step>`` folder, or a training output folder (its latest checkpoint)."""
+    p = Path(path)
+    candidates = [p, p / PRETRAINED]
+    latest = latest_checkpoint(p)
+    if latest is not None:
+        candidates.append(latest / PRETRAINED)
+    for candidate in candidates:
+        if (candidate / "config.json").is_file() and (candidate / WEIGHTS_NAME).is_file():
+            return candidate.resolve()
+    raise FileNotFoundError(f"checkpoint {path}: no config.json + {WEIGHTS_NAME} there, in {PRETRAINED}/, "
+                            f"or in its latest checkpoints/<step>/{PRETRAINED}/")
+
+
 def save_checkpoint(
     output_dir: str | os.PathLike,
     step: int,

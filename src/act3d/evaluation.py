@@ -14,18 +14,8 @@ import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
+from act3d.checkpoint import resolve_pretrained_model
 from act3d.policy import Act3DPolicy
-
-
-def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """A ``pretrained_model`` folder from: that folder, a ``checkpoints/<step>`` folder, or a training
-    output folder (its ``checkpoints/last``)."""
-    p = Path(path)
-    for candidate in (p, p / "pretrained_model", p / "checkpoints" / "last" / "pretrained_model"):
-        if (candidate / "config.json").is_file() and (candidate / "model.safetensors").is_file():
-            return candidate.resolve()
-    raise FileNotFoundError(f"checkpoint {path}: no config.json + model.safetensors there, in pretrained_model/, "
-                            "or in checkpoints/last/pretrained_model/")
 
 
 @dataclass
@@ -124,7 +114,7 @@ def evaluate_checkpoint(
 
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs}")
-    path = resolve_checkpoint(checkpoint)
+    path = resolve_pretrained_model(checkpoint)
     model_config = Act3DConfig.load(path / "config.json")
     size = image_size or int(model_config.extra.get("image_size", [128])[0])
     config = EnvConfig(image_size=size, camera_noise=camera_noise)

@@ -40,9 +40,10 @@ def _episode(job: tuple[str, int, int]) -> dict:
         policy.reset()
     frames, reasons, steps = [], [], 0
     for _ in range(shared("max_keyposes")):
+        keypose = policy.predict(obs)
         if shared("video_dir") is not None:
-            frames.append(obs.cameras["front"].rgb)
-        result = env.step(policy.predict(obs))
+            frames.append(_annotated(obs.cameras["front"], keypose, steps))
+        result = env.step(keypose)
         steps += 1
         if not result.success:
             reasons.append(result.reason)
@@ -57,6 +58,15 @@ def _episode(job: tuple[str, int, int]) -> dict:
     if shared("video_dir") is not None and frames:
         record["video"] = _write_gif(frames + [env.render()["front"].rgb], Path(shared("video_dir")), record)
     return record
+
+
+def _annotated(view, keypose, step: int) -> np.ndarray:
+    """The front camera image with the keypose about to be executed drawn on it."""
+    from act3d.viz.project import annotate_frame  # model-free
+
+    label = f"keypose {step + 1}: gripper {'open' if keypose.gripper_open else 'closed'}"
+    return annotate_frame(view.rgb, view.intrinsics, view.extrinsics, keypose.position, keypose.quat,
+                          keypose.gripper_open, label=label)
 
 
 def _write_gif(frames: list[np.ndarray], folder: Path, record: dict) -> str:

@@ -1,16 +1,18 @@
-"""``act3d viz``: what a checkpoint sees and predicts for one observation of a demo file.
+"""``act3d viz``: what a checkpoint sees and predicts for one observation, from a demo file or from a
+live simulator episode.
 
     act3d viz --checkpoint DIR --data FILE --demo I --keypose K --out DIR
+    act3d viz --checkpoint DIR --sim TASK --seed S [--variation V] --out DIR
 
 writes DIR/scene.html (interactive, works offline) and DIR/<camera>.png (predicted and true
-positions projected). The observation is the one the policy would act on before keypose K (step 0
-for K = 0, else keypose K - 1); the ground truth is keypose K.
+positions projected). From a demo file, the observation is the one the policy would act on before
+keypose K (step 0 for K = 0, else keypose K - 1) and the ground truth is keypose K. From the simulator,
+the observation is the first of the episode and the ground truth is the scripted expert's first keypose.
 """
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 
 def register(subparsers) -> None:
@@ -19,7 +21,11 @@ def register(subparsers) -> None:
     )
     p.add_argument("--checkpoint", required=True,
                    help="checkpoint directory (config.json + model.safetensors, or a folder holding pretrained_model/)")
-    p.add_argument("--data", required=True, help="demo file (.hdf5)")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--data", help="demo file (.hdf5)")
+    source.add_argument("--sim", metavar="TASK", help="a live simulator episode of TASK (see `act3d sim list`)")
+    p.add_argument("--seed", type=int, default=0, help="--sim: episode seed (default 0)")
+    p.add_argument("--variation", type=int, default=None, help="--sim: task variation (default: by seed)")
     p.add_argument("--demo", type=int, default=0, help="demo index in the file (default 0)")
     p.add_argument("--keypose", type=int, default=0,
                    help="target keypose index K: observe at keypose K-1 (step 0 for K=0), compare with K (default 0)")
@@ -29,35 +35,49 @@ def register(subparsers) -> None:
     p.set_defaults(func=_viz)
 
 
-def resolve_checkpoint(path: str | Path) -> Path:
-    """``path`` itself when it holds config.json, else ``path/pretrained_model`` when that does."""
-    path = Path(path)
-    for candidate in (path, path / "pretrained_model"):
-        if (candidate / "config.json").is_file():
-            return candidate
-    raise FileNotFoundError(f"--checkpoint {path}: no config.json there or in {path / 'pretrained_model'}")
+def _sim_observation(policy, task: str, seed: int, variation: int | None):
+    """First observation of a simulator episode (rendered at the policy's resolution) and the scripted
+    expert's first keypose as the ground truth."""
+    from act3d.sim.env import EnvConfig, SimEnv
+    from act3d.sim.experts import ExpertPolicy
+
+    env = SimEnv(task, EnvConfig(image_size=policy.image_size[0]))
+    try:
+        observation = env.reset(seed, variation)
+        truth = ExpertPolicy(env).predict(observation)
+    finally:
+        env.close()
+    return observation, truth, f"sim {task} seed {seed} variation {env.variation}: expert's first keypose as truth"
 
 
 def _viz(args: argparse.Namespace) -> int:
+    from act3d.checkpoint import resolve_pretrained_model
     from act3d.data.store import DemoReader
     from act3d.viz.checks import VizError
     from act3d.viz.demo_sample import demo_sample
 
     if args.max_points < 1:
         raise VizError(f"--max-points: expected >= 1, got {args.max_points}")
-    checkpoint = resolve_checkpoint(args.checkpoint)
+    try:
+        checkpoint = resolve_pretrained_model(args.checkpoint)
+    except FileNotFoundError as err:
+        raise VizError(f"--checkpoint: {err}") from err
     from act3d.policy import Act3DPolicy
     from act3d.viz.prediction import visualize_prediction
 
     policy = Act3DPolicy.from_checkpoint(checkpoint, device=args.device)
-    with DemoReader(args.data) as reader:
-        if not 0 <= args.demo < len(reader):
-            raise VizError(f"--demo: {args.demo} out of range, {args.data} holds {len(reader)} demos")
-        sample = demo_sample(reader[args.demo], args.keypose, cameras=policy.cameras)
-    notes = [f"checkpoint {checkpoint}; data {args.data} demo {args.demo}: observation at step {sample.obs_step}, "
-             f"true keypose {args.keypose} at step {sample.target_step}"]
-    result = visualize_prediction(policy, sample.observation, args.out, truth=sample.truth,
-                                  max_points=args.max_points, notes=notes)
+    if args.sim:
+        observation, truth, source = _sim_observation(policy, args.sim, args.seed, args.variation)
+    else:
+        with DemoReader(args.data) as reader:
+            if not 0 <= args.demo < len(reader):
+                raise VizError(f"--demo: {args.demo} out of range, {args.data} holds {len(reader)} demos")
+            sample = demo_sample(reader[args.demo], args.keypose, cameras=policy.cameras)
+        observation, truth = sample.observation, sample.truth
+        source = (f"data {args.data} demo {args.demo}: observation at step {sample.obs_step}, "
+                  f"true keypose {args.keypose} at step {sample.target_step}")
+    result = visualize_prediction(policy, observation, args.out, truth=truth, max_points=args.max_points,
+                                  notes=[f"checkpoint {checkpoint}; {source}"])
     print(f"wrote {result.html}")
     for path in result.images.values():
         print(f"wrote {path}")
