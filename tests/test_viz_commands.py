@@ -104,3 +104,21 @@ def test_demo_viewer_and_video_overlay_do_not_import_the_model():
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_act3d_viz_from_a_live_simulator_episode(tmp_path, capsys):
+    from act3d.sim.cameras import DEFAULT_CAMERAS
+
+    cameras = [c.name for c in DEFAULT_CAMERAS]
+    cfg = Act3DConfig(backbone="none", language="minilm", embedding_dim=24, num_heads=2, num_ghost_points_eval=300,
+                      workspace_lower=(-0.3, -0.5, -0.2), workspace_upper=(0.9, 0.5, 0.6),
+                      extra={"cameras": cameras, "image_size": [64, 64]})
+    Act3D(cfg).save_pretrained(tmp_path / "ckpt")
+    rc = main(["viz", "--checkpoint", str(tmp_path / "ckpt"), "--sim", "reach_target", "--seed", "3",
+               "--out", str(tmp_path / "out"), "--max-points", "2000"])
+    assert rc == 0
+    page = (tmp_path / "out" / "scene.html").read_text()
+    assert "sim reach_target seed 3" in page and "truth = the scripted expert keypose 1" in page
+    assert all((tmp_path / "out" / f"{c}.png").is_file() for c in cameras)
+    assert main(["viz", "--checkpoint", str(tmp_path / "ckpt"), "--sim", "no_such_task", "--out", str(tmp_path)]) == 2
+    assert "no_such_task" in capsys.readouterr().err

@@ -47,7 +47,8 @@ def _sim_observation(policy, task: str, seed: int, variation: int | None):
         truth = ExpertPolicy(env).predict(observation)
     finally:
         env.close()
-    return observation, truth, f"sim {task} seed {seed} variation {env.variation}: expert's first keypose as truth"
+    note = f"sim {task} seed {seed} variation {env.variation}: truth = the scripted expert keypose 1"
+    return observation, truth, note
 
 
 def _viz(args: argparse.Namespace) -> int:
