@@ -73,16 +73,13 @@ class RelativeCrossAttentionLayer(nn.Module):
             if has_free:
                 kf = self._heads(k_free)
                 qh = torch.cat([q_rot, self._heads(q)], dim=-1)
-                kh = torch.cat(
-                    [torch.cat([k_rot, torch.zeros_like(k_rot)], -1), torch.cat([torch.zeros_like(kf), kf], -1)],
-                    dim=2,
-                )
+                kh = torch.cat([F.pad(k_rot, (0, head_dim)), F.pad(kf, (head_dim, 0))], dim=2)
             else:
                 qh, kh = q_rot, k_rot
         vh = self._heads(v)
         widened = qh.shape[-1] != head_dim
         if widened:  # fused CPU/GPU kernels need equal q/k/v widths: pad v, drop the padding after
-            vh = torch.cat([vh, torch.zeros_like(vh)], dim=-1)
+            vh = F.pad(vh, (0, head_dim))
         attn = F.scaled_dot_product_attention(qh, kh, vh, attn_mask=mask[:, None, None, :], scale=head_dim**-0.5)
         if widened:
             attn = attn[..., :head_dim]
