@@ -1,5 +1,6 @@
 """Evaluation report pieces: run summaries, table, chart."""
 
+import numpy as np
 import pytest
 from PIL import Image
 
@@ -25,6 +26,6 @@ def test_summary_mean_and_std_over_runs_and_table():
 def test_bar_chart_draws_bars(tmp_path):
     s = summarize_runs([run({"a": 1.0, "b": 0.0})])
     bar_chart(s, tmp_path / "c.png")
-    img = Image.open(tmp_path / "c.png").convert("RGB")
-    blue = sum(1 for p in img.getdata() if p == (70, 120, 200))
+    img = np.asarray(Image.open(tmp_path / "c.png").convert("RGB"))
+    blue = int(np.all(img == (70, 120, 200), axis=-1).sum())
     assert blue > 36 * 200  # task a's full-height bar; task b has none
