@@ -18,9 +18,9 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from synthetic_scenes import WORKSPACE, make_scenes, scene_inputs  # noqa: E402
+from synthetic_scenes import WORKSPACE, held_out_errors, make_scenes, train_on_scenes  # noqa: E402
 
-from act3d.model import Act3D, Act3DConfig, Targets, act3d_loss  # noqa: E402
+from act3d.model import Act3D, Act3DConfig  # noqa: E402
 
 
 def run(scale: float, steps: int, lr: float) -> dict:
@@ -29,27 +29,17 @@ def run(scale: float, steps: int, lr: float) -> dict:
                       num_ghost_points_eval=3000, workspace_lower=WORKSPACE[0], workspace_upper=WORKSPACE[1],
                       position_scale=scale, rotation_loss_weight=0.0)
     model = Act3D(cfg)
-    train, test = make_scenes(256, seed=1), make_scenes(64, seed=2)
-    opt = torch.optim.AdamW(model.trainable_parameters(), lr=lr, weight_decay=5e-4)
-    g = torch.Generator().manual_seed(0)
-    identity = torch.tensor([[1.0, 0.0, 0.0, 0.0]]).expand(16, 4)
-    curve, start = [], time.time()
-    for step in range(1, steps + 1):
-        model.train()
-        idx = torch.randint(0, 256, (16,), generator=g)
-        target = train["target"][idx]
-        out = model(scene_inputs(model, train, idx), target_position=target)
-        loss = act3d_loss(out, Targets(target, identity, torch.ones(16), torch.zeros(16)), cfg)["total"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    test = make_scenes(64, seed=2)
+    curve = []
+
+    def record(step: int) -> None:
         if step % 100 == 0 or step == steps:
-            model.eval()
-            with torch.no_grad():
-                pred = model(scene_inputs(model, test, slice(0, 64)), generator=torch.Generator().manual_seed(0))
-            err = (pred.position - test["target"]).norm(dim=-1)
+            err = held_out_errors(model, test)
             curve.append({"step": step, "within_2cm": round((err < 0.02).float().mean().item(), 3),
                           "median_error_m": round(err.median().item(), 4)})
+
+    start = time.time()
+    train_on_scenes(model, make_scenes(256, seed=1), steps, lr=lr, on_step=record)
     return {"position_scale": scale, "steps": steps, "lr": lr, "seconds": round(time.time() - start, 1),
             "curve": curve}
 

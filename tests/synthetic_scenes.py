@@ -70,3 +70,35 @@ def scene_inputs(model, scenes: dict, index) -> Act3DInputs:
         instruction_tokens=tokens,
         instruction_mask=mask,
     )
+
+
+def train_on_scenes(model, scenes: dict, steps: int, lr: float = 1e-3, batch: int = 16, seed: int = 0,
+                    on_step=None) -> None:
+    """Fit ``model`` to ``scenes`` with AdamW (weight decay 5e-4): ``steps`` batches drawn with ``seed``.
+    ``on_step(step)`` (1-based) is called after each update."""
+    from act3d.model import Targets, act3d_loss
+
+    opt = torch.optim.AdamW(model.trainable_parameters(), lr=lr, weight_decay=5e-4)
+    g = torch.Generator().manual_seed(seed)
+    n = len(scenes["instructions"])
+    identity = torch.tensor([[1.0, 0.0, 0.0, 0.0]]).expand(batch, 4)
+    for step in range(1, steps + 1):
+        model.train()
+        idx = torch.randint(0, n, (batch,), generator=g)
+        target = scenes["target"][idx]
+        out = model(scene_inputs(model, scenes, idx), target_position=target)
+        targets = Targets(target, identity, torch.ones(batch), torch.zeros(batch))
+        loss = act3d_loss(out, targets, model.config)["total"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if on_step is not None:
+            on_step(step)
+
+
+def held_out_errors(model, scenes: dict) -> torch.Tensor:
+    """(n,) distance in metres between the predicted position and the named box, in eval mode."""
+    model.eval()
+    with torch.no_grad():
+        out = model(scene_inputs(model, scenes, slice(None)), generator=torch.Generator().manual_seed(0))
+    return (out.position - scenes["target"]).norm(dim=-1)
