@@ -73,6 +73,12 @@ def sample_positions(
     raise RuntimeError(f"could not place {n} objects {min_dist} m apart")
 
 
+def named_and_distractor_colors(rng: np.random.Generator, variation: int, n: int) -> list[str]:
+    """The variation's colour first, then ``n - 1`` other distinct colours drawn with ``rng``."""
+    others = [c for c in COLOR_NAMES if c != COLOR_NAMES[variation]]
+    return [COLOR_NAMES[variation]] + list(rng.choice(others, n - 1, replace=False))
+
+
 def box_body(name: str, half: float | tuple, rgba=(0.5, 0.5, 0.5, 1), free: bool = True, mass: float = 0.05,
              pos=(0.0, 0.0, -1.0)) -> str:
     """MJCF for a (free) box body ``name`` with geom ``name``_geom."""

@@ -11,6 +11,7 @@ from act3d.sim.tasks.base import (
     Task,
     box_body,
     grasp_yaw,
+    named_and_distractor_colors,
     pick_keyposes,
     sample_positions,
     yaw_of,
@@ -38,8 +39,7 @@ class PickAndLift(Task):
         return "".join(box_body(f"block{i}", HALF) for i in range(N_BLOCKS))
 
     def reset(self, scene, rng, variation):
-        others = [c for c in COLOR_NAMES if c != COLOR_NAMES[variation]]
-        colors = [COLOR_NAMES[variation]] + list(rng.choice(others, N_BLOCKS - 1, replace=False))
+        colors = named_and_distractor_colors(rng, variation, N_BLOCKS)
         for i, (c, p) in enumerate(zip(colors, sample_positions(rng, N_BLOCKS, 0.1), strict=True)):
             scene.set_free_body(f"block{i}", [p[0], p[1], self.on_table(HALF)], z_quat(rng.uniform(-np.pi, np.pi)))
             scene.set_geom_rgba(f"block{i}_geom", COLORS[c])

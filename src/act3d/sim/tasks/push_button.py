@@ -9,6 +9,7 @@ from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
     Task,
     keypose,
+    named_and_distractor_colors,
     sample_positions,
     top_down_quat,
 )
@@ -46,8 +47,7 @@ class PushButton(Task):
         return "".join(out) + f"<contact>{excludes}</contact>"
 
     def reset(self, scene, rng, variation):
-        others = [c for c in COLOR_NAMES if c != COLOR_NAMES[variation]]
-        colors = [COLOR_NAMES[variation]] + list(rng.choice(others, N_BUTTONS - 1, replace=False))
+        colors = named_and_distractor_colors(rng, variation, N_BUTTONS)
         for i, (c, p) in enumerate(zip(colors, sample_positions(rng, N_BUTTONS, 0.12), strict=True)):
             scene.set_fixed_body(f"button{i}", [p[0], p[1], TABLE_TOP_Z + BASE_HALF_H], [0, 0, 0, 1])
             scene.set_geom_rgba(f"button{i}_geom", COLORS[c])

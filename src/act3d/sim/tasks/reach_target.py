@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from act3d.sim.tasks.base import COLOR_NAMES, COLORS, TABLE_TOP_Z, Task, keypose, sample_positions, top_down_quat
+from act3d.sim.tasks.base import (
+    COLOR_NAMES,
+    COLORS,
+    TABLE_TOP_Z,
+    Task,
+    keypose,
+    named_and_distractor_colors,
+    sample_positions,
+    top_down_quat,
+)
 
 N_TARGETS = 3
 RADIUS = 0.025
@@ -28,9 +37,7 @@ class ReachTarget(Task):
         )
 
     def reset(self, scene, rng, variation):
-        colors = [COLOR_NAMES[variation]] + list(
-            rng.choice([c for c in COLOR_NAMES if c != COLOR_NAMES[variation]], N_TARGETS - 1, replace=False)
-        )
+        colors = named_and_distractor_colors(rng, variation, N_TARGETS)
         xy = sample_positions(rng, N_TARGETS, 0.1)
         for i, (c, p) in enumerate(zip(colors, xy, strict=True)):
             scene.set_fixed_body(f"target{i}", [p[0], p[1], TABLE_TOP_Z + rng.uniform(0.05, 0.3)], [0, 0, 0, 1])
