@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from act3d.atomic import replace_directory
 from act3d.model import Act3D
 from act3d.model.act3d import WEIGHTS_NAME
 
@@ -108,14 +109,7 @@ def save_checkpoint(
         torch.save(_rng_state(), state / RNG_FILE)
         (state / STEP_FILE).write_text(json.dumps({"step": step}) + "\n")
         (state / TRAIN_CONFIG_FILE).write_text(json.dumps(train_config, indent=2) + "\n")
-        if final.exists():
-            old = root / f".{final.name}.old"
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(final, old)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final)
+        replace_directory(tmp, final)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     _point_last(root, final.name)

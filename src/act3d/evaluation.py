@@ -14,6 +14,7 @@ import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
+from act3d.atomic import write_text
 from act3d.checkpoint import resolve_pretrained_model
 from act3d.policy import Act3DPolicy
 
@@ -134,16 +135,10 @@ def evaluate_checkpoint(
               "num_ghost_points": num_ghost_points or model_config.num_ghost_points_eval,
               "camera_noise": camera_noise, "image_size": size, "max_keyposes": max_keyposes,
               "summary": summary, "results": results}
-    _write_atomic(out / "results.json", json.dumps(report, indent=2, default=str))
-    _write_atomic(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary))
+    write_text(out / "results.json", json.dumps(report, indent=2, default=str))
+    write_text(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary))
     bar_chart(summary, out / "success.png")
     return report
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _run(args) -> int:

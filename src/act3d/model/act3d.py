@@ -10,8 +10,6 @@ position = best ghost point of the last stage; MLP on the query -> quaternion, g
 
 from __future__ import annotations
 
-import os
-import shutil
 import tempfile
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -19,6 +17,8 @@ from pathlib import Path
 
 import torch
 from torch import nn
+
+from act3d.atomic import replace_directory
 
 from .attention import Context, CrossAttentionStack
 from .backbones import build_backbone, build_open_clip_rn50
@@ -345,13 +345,7 @@ class Act3D(nn.Module):
         tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
         self.config.save(tmp / CONFIG_NAME)
         save_file(self._saved_state(), str(tmp / WEIGHTS_NAME), metadata={"format": "pt"})
-        if directory.exists():
-            old = directory.with_name(f".{directory.name}.old")
-            os.replace(directory, old)
-            os.replace(tmp, directory)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, directory)
+        replace_directory(tmp, directory)
         return directory
 
     @classmethod
