@@ -1,7 +1,7 @@
 """Policy-server request latency (p50 / p95) per request size, printed as JSON.
 
 The server is ``act3d serve`` in its own process on 127.0.0.1 (workspace checks on) with an untrained model of
-the CPU config (``configs/cpu-quickstart.json``: EfficientNet-Lite0 + MiniLM, 4 cameras at 128 x 128, 3000
+the CPU config (``cpu-quickstart``: EfficientNet-Lite0 + MiniLM, 4 cameras at 128 x 128, 3000
 inference ghost points; random weights, same speed). The client sends four synthetic RGB-D views of a
 floor and a box at each camera resolution and measures the round trip; the server reports its decode
 (unpack, validate, crop / resize, workspace check) and inference seconds.

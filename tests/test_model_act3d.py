@@ -75,6 +75,29 @@ def test_translating_the_scene_translates_the_prediction(minilm_model):
     assert torch.allclose(out.quat, out_t.quat, atol=1e-4)
 
 
+def test_points_outside_the_cropped_workspace_are_ignored():
+    """With scene_crop_margin, moving pixels around outside workspace + margin changes nothing;
+    pixels inside the margin, or any pixel without the crop, do change the scores."""
+    inputs = random_inputs()
+
+    def top_rows_at(x: float) -> Act3DInputs:  # the first 16 pixel rows of every view moved to x
+        xyz = inputs.xyz.clone()
+        xyz[:, :, 0, :16] = x
+        return Act3DInputs(inputs.rgb, xyz, inputs.valid, inputs.ee_position, inputs.ee_quat, inputs.gripper_open)
+
+    torch.manual_seed(0)
+    cropped = Act3D(small_config(scene_crop_margin=0.05))  # workspace x in [-0.4, 0.4]
+    uncropped = Act3D(small_config(scene_crop_margin=None))
+    uncropped.load_state_dict(cropped.state_dict())
+
+    def scores(model, x):
+        return torch.cat([s.scores for s in run(model, top_rows_at(x)).stages], dim=1)
+
+    assert torch.equal(scores(cropped, 1.5), scores(cropped, -3.0))
+    assert not torch.allclose(scores(cropped, 1.5), scores(cropped, 0.43), atol=1e-4)  # 0.43 is inside the margin
+    assert not torch.allclose(scores(uncropped, 1.5), scores(uncropped, -3.0), atol=1e-4)
+
+
 def test_absolute_position_ablation_is_not_translation_equivariant():
     torch.manual_seed(0)
     model = Act3D(small_config(position_encoding="absolute"))
@@ -224,6 +247,7 @@ def test_checkpoint_with_mismatched_config_names_the_field(tmp_path):
         ("num_stages", 3, "ball_diameters"),
         ("workspace_upper", (0.4, -0.5, 0.6), "workspace_lower"),
         ("num_ghost_points_train", 2, "num_ghost_points_train"),
+        ("scene_crop_margin", -0.1, "scene_crop_margin"),
     ],
 )
 def test_invalid_config_names_the_field(field, value, message):
@@ -256,6 +280,23 @@ def test_clip_weights_missing_offline_fails_fast_with_alternatives(monkeypatch, 
     assert time.time() - start < 10
     with pytest.raises(FileNotFoundError, match="backbone_weights"):
         Act3D(small_config(backbone="clip_rn50", backbone_weights=str(tmp_path / "nope.bin")))
+
+
+def test_clip_weights_missing_with_the_hub_unreachable_fails_fast(monkeypatch, tmp_path):
+    """No HF_HUB_OFFLINE, but the hub cannot be reached (here: a closed local port): no minute of retries."""
+    import time
+
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+    for proxy in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy"):
+        monkeypatch.delenv(proxy, raising=False)
+    monkeypatch.setenv("HF_ENDPOINT", "http://127.0.0.1:9")
+    monkeypatch.setenv("HF_HOME", str(tmp_path))
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    start = time.time()
+    with pytest.raises(FileNotFoundError, match="not reachable") as err:
+        Act3D(small_config(backbone="clip_rn50"))
+    assert "backbone_weights" in str(err.value) and "efficientnet_lite0" in str(err.value)
+    assert time.time() - start < 10
 
 
 def test_clip_backbone_and_text_share_one_model():

@@ -184,11 +184,12 @@ class TrainConfig:
 
 
 def find_config(name_or_path: str | Path) -> Path:
-    """A config file by path, or by name in ./configs or the source tree's configs/ (.json, then .toml)."""
+    """A config file by path, or by name in ./configs (your own), then the named configs shipped in the
+    package (``act3d/configs/``); .json before .toml."""
     path = Path(name_or_path)
     if path.is_file():
         return path
-    folders = (Path.cwd() / "configs", Path(__file__).resolve().parents[2] / "configs")
+    folders = (Path.cwd() / "configs", Path(__file__).resolve().parent / "configs")
     for folder in folders:
         for suffix in (".json", ".toml"):
             candidate = folder / f"{name_or_path}{suffix}"

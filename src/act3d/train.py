@@ -499,6 +499,9 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: _Dist) -> T
                 for k, v in result.train_metrics.items():
                     writer.add_scalar(f"train/{k}", v, done)
                 bar.set_postfix(loss=f"{means['loss/total']:.4f}", samples_s=f"{rate:.1f}")
+                if bar.disable:  # not a terminal (a log file, CI): a plain line instead of the bar
+                    print(f"step {done}/{total}: loss {means['loss/total']:.4f}, {rate:.1f} samples/s, lr {lr:.2e}",
+                          flush=True)
             sums, count, seen, tick = {}, 0, 0, time.perf_counter()
         if data.val is not None and (done % config.log.val_every == 0 or done == total):
             result.val_metrics = _validate(model, data, caches[1], config, d, bf16, writer, done)

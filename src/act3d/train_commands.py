@@ -1,4 +1,4 @@
-"""``act3d train``: train from a named config (``configs/``) or file, with ``--set`` overrides.
+"""``act3d train``: train from a named config (``act3d/configs/``) or file, with ``--set`` overrides.
 
     act3d train --config cpu-quickstart --set data.paths=demos.hdf5 --out runs/quick
     act3d train --resume --out runs/quick                 # continue from runs/quick/checkpoints/last
@@ -12,7 +12,7 @@ import argparse
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("train", help="train an Act3D model (checkpoints, TensorBoard, validation)")
-    parser.add_argument("--config", help="named config in configs/ (cpu-quickstart, paper-single-task, "
+    parser.add_argument("--config", help="named config (cpu-quickstart, paper-single-task, "
                                          "paper-multi-task) or a .json / .toml file; with --resume: optional, "
                                          "default the checkpoint's own config")
     parser.add_argument("--set", dest="overrides", nargs="+", default=[], metavar="KEY=VALUE",

@@ -263,6 +263,10 @@ class Act3D(nn.Module):
             feature_maps = list(backbone_features)
         coarse_map, fine = self.fpn(feature_maps)
         xyz, valid = inputs.xyz.flatten(0, 1).float(), inputs.valid.flatten(0, 1)
+        if cfg.scene_crop_margin is not None:
+            m = cfg.scene_crop_margin
+            inside = (xyz >= (lower - m)[:, None, None]) & (xyz <= (upper + m)[:, None, None])
+            valid = valid & inside.all(dim=1)
         coarse_pos, coarse_valid = token_positions(xyz, valid, COARSE_STRIDE)
         fine_pos, fine_valid = token_positions(xyz, valid, FINE_STRIDE)
         C = cfg.embedding_dim

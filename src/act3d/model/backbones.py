@@ -64,6 +64,23 @@ class FrozenEncoder(nn.Module):
 # ----------------------------------------------------------------------------------------------
 
 
+def _hub_unreachable(timeout: float = 3.0) -> str | None:
+    """Why the Hugging Face hub cannot be reached (DNS or TCP within ``timeout`` s), or None. Skipped
+    (None) behind a proxy, where only the proxy knows. Saves the hub client's minute of retries."""
+    import socket
+    from urllib.parse import urlparse
+
+    if any(os.environ.get(k) for k in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy")):
+        return None
+    url = urlparse(os.environ.get("HF_ENDPOINT", "https://huggingface.co"))
+    host, port = url.hostname or "huggingface.co", url.port or (443 if url.scheme != "http" else 80)
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as err:
+        return f"{host}:{port}: {err}"
+    return None
+
+
 def resolve_clip_weights(weights: str | None) -> str:
     """Path of the OpenAI RN50 CLIP weights: ``weights`` if given, else the Hugging Face cache.
 
@@ -88,6 +105,12 @@ def resolve_clip_weights(weights: str | None) -> str:
             "HF_HUB_OFFLINE is set. Download them once with internet "
             "(python -c \"import open_clip; open_clip.create_model('RN50-quickgelu', pretrained='openai')\") "
             f"or pass backbone_weights=/path/to/open_clip_pytorch_model.bin. {OFFLINE_HINT}"
+        )
+    unreachable = _hub_unreachable()
+    if unreachable:
+        raise FileNotFoundError(
+            f"CLIP RN50 (OpenAI) weights are not in the Hugging Face cache ({CLIP_HF_REPO}) and the hub is not "
+            f"reachable ({unreachable}). Pass backbone_weights=FILE. {OFFLINE_HINT}"
         )
     try:
         from open_clip.pretrained import download_pretrained, get_pretrained_cfg

@@ -1,7 +1,7 @@
 """``act3d model``: inspect and smoke-test the network without any data.
 
-    act3d model summary [--config FILE.json]     parameter counts and the full config
-    act3d model smoke   [--config FILE.json]     one training step + one inference on a random scene
+    act3d model summary [--config NAME|FILE]     parameter counts and the full config
+    act3d model smoke   [--config NAME|FILE]     one training step + one inference on a random scene
 """
 
 from __future__ import annotations
@@ -10,13 +10,16 @@ import argparse
 import json
 import time
 
+CONFIG_HELP = "a named config (e.g. paper-multi-task) or a model / training config file (JSON or TOML)"
 
-def _load_config(path: str | None):
+
+def _load_config(name_or_path: str | None):
+    from act3d.config import find_config, read_config_file
     from act3d.model import Act3DConfig
 
-    if path is None:
+    if name_or_path is None:
         return Act3DConfig()
-    cfg = json.loads(open(path).read())
+    cfg = read_config_file(find_config(name_or_path))
     return Act3DConfig.from_dict(cfg.get("model", cfg))  # a training config holds the model under "model"
 
 
@@ -68,10 +71,10 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser("model", help="inspect or smoke-test the Act3D network")
     sub = parser.add_subparsers(dest="model_command", metavar="ACTION", required=True)
     summary = sub.add_parser("summary", help="parameter counts and the full config")
-    summary.add_argument("--config", help="a model config JSON (or a training config with a 'model' key)")
+    summary.add_argument("--config", help=CONFIG_HELP)
     summary.set_defaults(func=_summary)
     smoke = sub.add_parser("smoke", help="one training step and one inference on a random scene")
-    smoke.add_argument("--config", help="a model config JSON (or a training config with a 'model' key)")
+    smoke.add_argument("--config", help=CONFIG_HELP)
     smoke.add_argument("--cameras", type=int, default=4)
     smoke.add_argument("--image-size", type=int, default=128)
     smoke.set_defaults(func=_smoke)

@@ -55,6 +55,9 @@ class Act3DConfig:
     # --- workspace (set from the data: act3d.data bounds) ---
     workspace_lower: tuple[float, float, float] = (-0.5, -0.5, 0.0)
     workspace_upper: tuple[float, float, float] = (0.5, 0.5, 1.0)
+    # visual tokens lift only pixels inside the workspace grown by this margin (metres); None keeps every
+    # pixel (the public code). Far background under a token drags its mean position off small objects.
+    scene_crop_margin: float | None = 0.0
     # --- losses ---
     target_temperature: float = 0.01  # metres: soft target softmax(-distance / temperature)
     position_loss_weight: float = 1.0
@@ -108,6 +111,8 @@ class Act3DConfig:
             raise ConfigError(
                 f"workspace_lower={self.workspace_lower} must be below workspace_upper={self.workspace_upper}"
             )
+        if self.scene_crop_margin is not None and not self.scene_crop_margin >= 0:
+            raise ConfigError(f"scene_crop_margin={self.scene_crop_margin}: must be >= 0 metres or None")
         if self.target_temperature <= 0 or self.position_scale <= 0 or self.rope_base <= 1:
             raise ConfigError("target_temperature, position_scale must be > 0 and rope_base > 1")
 
