@@ -27,7 +27,7 @@ def _count_demos(path: Path, tasks: list[str]) -> dict[str, int]:
     return counts
 
 
-def quickstart(out: str | Path = "outputs/quickstart", tasks: list[str] | None = None, demos: int = 20,
+def quickstart(out: str | Path = "outputs/quickstart", tasks: list[str] | None = None, demos: int = 150,
                eval_episodes: int = 25, workers: int = 2, overrides: list[str] | None = None) -> dict:
     """Demos -> training -> evaluation. Returns timings (seconds) and the evaluation summary."""
     from act3d.checkpoint import latest_checkpoint
@@ -90,7 +90,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("quickstart", help="demos -> train -> evaluate on a small task set (CPU, ~30 min)")
     p.add_argument("--out", default="outputs/quickstart", help="output folder")
     p.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated task names")
-    p.add_argument("--demos", type=int, default=20, help="expert demos per task")
+    p.add_argument("--demos", type=int, default=150, help="expert demos per task")
     p.add_argument("--episodes", type=int, default=25, help="evaluation episodes per task")
     p.add_argument("--workers", type=int, default=2, help="worker processes for demos and evaluation")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="training config overrides")
