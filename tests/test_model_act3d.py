@@ -267,12 +267,16 @@ def test_config_json_types_are_checked():
     assert Act3DConfig.from_dict(d) == small_config()
 
 
+def _empty_hf_cache(monkeypatch, tmp_path) -> None:
+    monkeypatch.setenv("HF_HOME", str(tmp_path))
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+
+
 def test_clip_weights_missing_offline_fails_fast_with_alternatives(monkeypatch, tmp_path):
     import time
 
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setenv("HF_HOME", str(tmp_path))
-    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    _empty_hf_cache(monkeypatch, tmp_path)
     start = time.time()
     with pytest.raises(FileNotFoundError, match="efficientnet_lite0") as err:
         Act3D(small_config(backbone="clip_rn50"))
@@ -286,12 +290,13 @@ def test_clip_weights_missing_with_the_hub_unreachable_fails_fast(monkeypatch, t
     """No HF_HUB_OFFLINE, but the hub cannot be reached (here: a closed local port): no minute of retries."""
     import time
 
+    from act3d.model.backbones import PROXY_VARIABLES
+
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
-    for proxy in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy"):
+    for proxy in PROXY_VARIABLES:
         monkeypatch.delenv(proxy, raising=False)
     monkeypatch.setenv("HF_ENDPOINT", "http://127.0.0.1:9")
-    monkeypatch.setenv("HF_HOME", str(tmp_path))
-    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    _empty_hf_cache(monkeypatch, tmp_path)
     start = time.time()
     with pytest.raises(FileNotFoundError, match="not reachable") as err:
         Act3D(small_config(backbone="clip_rn50"))

@@ -26,7 +26,7 @@ from .config import Act3DConfig, ConfigError
 from .fpn import COARSE_STRIDE, FINE_STRIDE, CoarseFineFPN, FineFeatures
 from .ghost_points import clamp_to_box, sample_in_ball, sample_in_box
 from .language import build_text_encoder
-from .lifting import token_positions
+from .lifting import crop_to_box, token_positions
 from .rope3d import Rotary3D
 
 CONFIG_NAME = "config.json"
@@ -264,9 +264,7 @@ class Act3D(nn.Module):
         coarse_map, fine = self.fpn(feature_maps)
         xyz, valid = inputs.xyz.flatten(0, 1).float(), inputs.valid.flatten(0, 1)
         if cfg.scene_crop_margin is not None:
-            m = cfg.scene_crop_margin
-            inside = (xyz >= (lower - m)[:, None, None]) & (xyz <= (upper + m)[:, None, None])
-            valid = valid & inside.all(dim=1)
+            valid = crop_to_box(xyz, valid, lower, upper, cfg.scene_crop_margin)
         coarse_pos, coarse_valid = token_positions(xyz, valid, COARSE_STRIDE)
         fine_pos, fine_valid = token_positions(xyz, valid, FINE_STRIDE)
         C = cfg.embedding_dim

@@ -64,13 +64,17 @@ class FrozenEncoder(nn.Module):
 # ----------------------------------------------------------------------------------------------
 
 
+#: Environment variables naming a proxy; behind one the direct reachability probe is skipped.
+PROXY_VARIABLES = ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy")
+
+
 def _hub_unreachable(timeout: float = 3.0) -> str | None:
     """Why the Hugging Face hub cannot be reached (DNS or TCP within ``timeout`` s), or None. Skipped
     (None) behind a proxy, where only the proxy knows. Saves the hub client's minute of retries."""
     import socket
     from urllib.parse import urlparse
 
-    if any(os.environ.get(k) for k in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy")):
+    if any(os.environ.get(k) for k in PROXY_VARIABLES):
         return None
     url = urlparse(os.environ.get("HF_ENDPOINT", "https://huggingface.co"))
     host, port = url.hostname or "huggingface.co", url.port or (443 if url.scheme != "http" else 80)

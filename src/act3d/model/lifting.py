@@ -21,3 +21,13 @@ def token_positions(xyz: torch.Tensor, valid: torch.Tensor, stride: int) -> tupl
     token_valid = count[:, 0] > 0.5
     positions = summed / count.clamp(min=1.0)
     return positions, token_valid
+
+
+def crop_to_box(xyz: torch.Tensor, valid: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,
+                margin: float) -> torch.Tensor:
+    """``valid`` without the pixels outside the box [lower - margin, upper + margin].
+
+    xyz (N, 3, H, W) metres; valid (N, H, W) bool; lower, upper (3,) metres. Returns (N, H, W) bool.
+    """
+    inside = (xyz >= (lower - margin)[:, None, None]) & (xyz <= (upper + margin)[:, None, None])
+    return valid & inside.all(dim=1)
