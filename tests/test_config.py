@@ -61,6 +61,8 @@ def test_overrides_and_round_trip(tmp_path):
     ("data.val_fraction=1.5", "data.val_fraction"),
     ("optim.bf16=maybe", "optim.bf16"),
     ("optim.schedule=linear", "optim.schedule"),
+    ("data.sample_by=task", "data.sample_by"),
+    ("model.token_colour=yes", "model.token_colour"),
     ("data.feature_cache=true", "data.feature_cache"),  # with augmentation on: rejected
     ("optim.lr.x=1", "optim.lr"),
 ])

@@ -1,6 +1,7 @@
 """Training: demos -> train -> checkpoint -> resume (exactly) -> held-out evaluation; sampling,
 schedule, feature cache, command line."""
 
+import collections
 import math
 
 import numpy as np
@@ -13,7 +14,7 @@ from act3d.checkpoint import latest_checkpoint, list_checkpoints
 from act3d.config import ConfigError, TrainConfig
 from act3d.model import Act3D
 from act3d.policy import Act3DPolicy
-from act3d.train import StepBatches, evaluate, learning_rate, prepare_data, train
+from act3d.train import StepBatches, evaluate, learning_rate, prepare_data, sampling_groups, train
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +39,9 @@ def test_end_to_end_train_checkpoint_resume_evaluate(tmp_path, demos):
     assert set(first.val_metrics) >= {"position_error", "position_error_stage0", "rotation_error_deg",
                                       "gripper_accuracy"}
     assert 0 <= first.val_metrics["gripper_accuracy"] <= 1 and first.val_metrics["position_error"] < 1.0
+    # one task in the validation file: its breakdown is the overall figure
+    assert first.val_metrics["lift_box/position_error"] == pytest.approx(first.val_metrics["position_error"])
+    assert first.val_metrics["lift_box/position_within_2cm"] == pytest.approx(first.val_metrics["position_within_2cm"])
     # continue to 6 steps with --resume: only the step count may change
     config.optim.steps = 6
     second = train(config, resume=True)
@@ -95,8 +99,9 @@ def test_resume_rejects_a_changed_config_and_fresh_runs_refuse_old_output(tmp_pa
 
 
 def test_step_batches_shard_disjointly_and_cover_each_epoch():
-    indices = list(range(100, 130))  # 30 items
-    ranks = [StepBatches(indices, 3, seed=7, start=0, stop=10, rank=r, world=2) for r in range(2)]
+    indices = list(range(100, 130))  # 30 items, each its own group
+    groups = [[i] for i in indices]
+    ranks = [StepBatches(groups, 3, seed=7, start=0, stop=10, rank=r, world=2) for r in range(2)]
     batches = [list(s) for s in ranks]
     # global batch s = rank 0's 3 items then rank 1's; 5 steps of 6 items = one epoch
     epoch0 = [i for s in range(5) for r in range(2) for (e, i) in batches[r][s]]
@@ -104,8 +109,33 @@ def test_step_batches_shard_disjointly_and_cover_each_epoch():
     assert {e for r in range(2) for s in range(5, 10) for e, _ in batches[r][s]} == {1}
     assert epoch0 != [i for s in range(5, 10) for r in range(2) for (_, i) in batches[r][s]]  # reshuffled
     # a pure function of (seed, step, rank): resuming at step 4 gives the same batches
-    assert list(StepBatches(indices, 3, seed=7, start=4, stop=10, rank=1, world=2)) == batches[1][4:]
-    assert list(StepBatches(indices, 3, seed=8, start=0, stop=10, rank=1, world=2)) != batches[1]
+    assert list(StepBatches(groups, 3, seed=7, start=4, stop=10, rank=1, world=2)) == batches[1][4:]
+    assert list(StepBatches(groups, 3, seed=8, start=0, stop=10, rank=1, world=2)) != batches[1]
+
+
+def test_episode_sampling_visits_every_demo_once_per_epoch_whatever_its_keypose_count():
+    # demo 0 has 1 keypose, demo 1 has 6, demo 2 has 3 (item indices into the dataset)
+    groups = [[0], [1, 2, 3, 4, 5, 6], [7, 8, 9]]
+    batches = StepBatches(groups, 3, seed=1, start=0, stop=600)
+    seen = collections.Counter()
+    for step, batch in enumerate(batches):
+        assert [e for e, _ in batch] == [step] * 3  # 3 groups, batch 3: one epoch per step
+        demo_of = [next(g for g, members in enumerate(groups) if i in members) for _, i in batch]
+        assert sorted(demo_of) == [0, 1, 2]
+        seen.update(i for _, i in batch)
+    # each demo 600 times in all; a demo's keyposes share its visits about equally
+    assert seen[0] == 600
+    assert all(60 <= seen[i] <= 140 for i in groups[1]) and all(150 <= seen[i] <= 250 for i in groups[2])
+    assert list(StepBatches(groups, 3, seed=1, start=10, stop=20)) == list(batches)[10:20]
+
+
+def test_sampling_groups_by_keypose_or_by_demo(demos, tmp_path):
+    data = prepare_data(tiny_config(demos[0], tmp_path / "o", "data.val_fraction=0.2"))  # 4 of 5 demos train
+    assert sampling_groups(data, "keypose") == [[i] for i in data.train_indices]
+    by_demo = sampling_groups(data, "episode")
+    assert [len(g) for g in by_demo] == [5, 5, 5, 5]  # 5 keyposes per synthetic demo
+    assert sorted(i for g in by_demo for i in g) == data.train_indices
+    assert all(len({data.train.items[i][0] for i in g}) == 1 for g in by_demo)
 
 
 def test_learning_rate_warmup_and_schedules():

@@ -40,6 +40,8 @@ class DataConfig:
     augment: random rescale-crop with scale_range (SPEC section 3); max_yaw radians about the workspace
     centre (0 = off). keyposes_per_item: None = one keypose per sample; n = up to n consecutive
     keyposes of one episode per sample (as the reference batches).
+    sample_by: "keypose" = every training item equally often; "episode" = every demo equally often (a random
+    item of it each time), so tasks with few keyposes per demo are not under-trained in a multi-task mix.
     auto_bounds: true = workspace box from the training data (+ bounds_margin metres), written into
     model.workspace_lower/upper; false = model.workspace_lower/upper as given (checked against the data).
     feature_cache: precompute the frozen backbone's maps once per stored frame (needs augment=false, a
@@ -55,6 +57,7 @@ class DataConfig:
     scale_range: tuple[float, float] = (0.75, 1.25)
     max_yaw: float = 0.0
     keyposes_per_item: int | None = None
+    sample_by: str = "keypose"
     auto_bounds: bool = True
     bounds_margin: float = 0.04
     feature_cache: bool = False
@@ -146,6 +149,8 @@ class TrainConfig:
             raise ConfigError(f"data.max_yaw={d.max_yaw}: must be >= 0")
         if d.keyposes_per_item is not None and d.keyposes_per_item < 1:
             raise ConfigError(f"data.keyposes_per_item={d.keyposes_per_item}: must be >= 1 or null")
+        if d.sample_by not in ("keypose", "episode"):
+            raise ConfigError(f"data.sample_by={d.sample_by!r}: must be 'keypose' or 'episode'")
         if d.bounds_margin < 0:
             raise ConfigError(f"data.bounds_margin={d.bounds_margin}: must be >= 0")
         if d.num_workers < 0:

@@ -181,29 +181,38 @@ def _seed(*parts: int) -> int:
 
 
 class StepBatches:
-    """Batch sampler over an endless stream: each epoch a seeded permutation of ``indices``; global
-    batch ``s`` takes stream items [s * G, (s + 1) * G), G = batch_size * world; rank r gets its slice.
+    """Batch sampler over an endless stream. ``groups``: lists of dataset indices; each epoch visits every
+    group once, in a seeded order, taking a seeded random member of it (one index per group: every item once
+    per epoch; one group per demo: demos equally often, whatever their keypose counts). Global batch ``s``
+    takes stream items [s * G, (s + 1) * G), G = batch_size * world; rank r gets its slice.
     Yields lists of (epoch, dataset index) for steps ``start`` .. ``stop - 1``."""
 
-    def __init__(self, indices: Sequence[int], batch_size: int, seed: int, start: int, stop: int,
+    def __init__(self, groups: Sequence[Sequence[int]], batch_size: int, seed: int, start: int, stop: int,
                  rank: int = 0, world: int = 1):
-        self.indices = list(indices)
+        self.groups = [list(g) for g in groups]
+        if not self.groups or not all(self.groups):
+            raise ValueError("StepBatches: needs at least one group, and no empty group")
         self.batch_size, self.seed, self.start, self.stop = batch_size, seed, start, stop
         self.rank, self.world = rank, world
-        self._perm: tuple[int, list[int]] | None = None
+        self._epoch: tuple[int, list[int]] | None = None
 
-    def _permutation(self, epoch: int) -> list[int]:
-        if self._perm is None or self._perm[0] != epoch:
+    def _stream(self, epoch: int) -> list[int]:
+        """The dataset indices of ``epoch``, in order (cached for the current epoch)."""
+        if self._epoch is None or self._epoch[0] != epoch:
             g = torch.Generator().manual_seed(_seed(self.seed, epoch))
-            self._perm = (epoch, torch.randperm(len(self.indices), generator=g).tolist())
-        return self._perm[1]
+            order = torch.randperm(len(self.groups), generator=g).tolist()
+            pick = torch.rand(len(self.groups), generator=g, dtype=torch.float64).tolist()
+            stream = [self.groups[j][min(int(pick[n] * len(self.groups[j])), len(self.groups[j]) - 1)]
+                      for n, j in enumerate(order)]
+            self._epoch = (epoch, stream)
+        return self._epoch[1]
 
     def batch(self, step: int) -> list[tuple[int, int]]:
         first = (step * self.world + self.rank) * self.batch_size
         out = []
         for p in range(first, first + self.batch_size):
-            epoch, i = divmod(p, len(self.indices))
-            out.append((epoch, self.indices[self._permutation(epoch)[i]]))
+            epoch, i = divmod(p, len(self.groups))
+            out.append((epoch, self._stream(epoch)[i]))
         return out
 
     def __iter__(self) -> Iterator[list[tuple[int, int]]]:
@@ -211,6 +220,18 @@ class StepBatches:
 
     def __len__(self) -> int:
         return max(0, self.stop - self.start)
+
+
+def sampling_groups(data: TrainData, sample_by: str) -> list[list[int]]:
+    """Training indices grouped for :class:`StepBatches`: "keypose" = each its own group (every keypose
+    equally often); "episode" = one group per demo (every demo equally often, so a task with 1 keypose per
+    demo is trained as often as one with 6)."""
+    if sample_by == "keypose":
+        return [[i] for i in data.train_indices]
+    by_episode: dict[int, list[int]] = {}
+    for i in data.train_indices:
+        by_episode.setdefault(data.train.items[i][0], []).append(i)
+    return list(by_episode.values())
 
 
 class _EpochItems(torch.utils.data.Dataset):
@@ -299,13 +320,15 @@ def use_bf16(mode: str, device: torch.device) -> bool:
 def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batch_size: int, device: torch.device,
              bf16: bool = False, seed: int = 0, cache: BackboneFeatureCache | None = None) -> dict[str, float]:
     """Offline metrics on dataset items ``indices`` (eval mode, the config's evaluation ghost points):
-    position_error (m, final and per stage), rotation_error_deg, gripper_accuracy, collision_accuracy
-    (fractions), averaged over samples."""
+    position_error (m, final and per stage), position_within_2cm, rotation_error_deg, gripper_accuracy,
+    collision_accuracy (fractions), averaged over samples; and per task ``<task>/position_error``,
+    ``<task>/position_within_2cm`` (the mean error hides a task whose keyposes land on the wrong object)."""
     was_training = model.training
     model.eval()
     generator = torch.Generator(device=device).manual_seed(seed)
     chunks = [[(0, i) for i in indices[s:s + batch_size]] for s in range(0, len(indices), batch_size)]
     totals: dict[str, float] = {}
+    per_task: dict[str, list[float]] = {}
     count = 0
     for batch in _loader(dataset, cache, chunks, 0):
         inputs, targets, features = batch_to_model(model, batch, device)
@@ -315,8 +338,14 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
         for k, v in _errors(out, targets).items():
             totals[k] = totals.get(k, 0.0) + v * n
         count += n
+        for task, error in zip(batch["task"], (out.position - targets.position).norm(dim=-1).tolist(), strict=True):
+            per_task.setdefault(task, []).append(error)
     model.train(was_training)
-    return {k: v / count for k, v in totals.items()}
+    metrics = {k: v / count for k, v in totals.items()}
+    for task, errors in sorted(per_task.items()):
+        metrics[f"{task}/position_error"] = float(np.mean(errors))
+        metrics[f"{task}/position_within_2cm"] = float(np.mean(np.array(errors) < 0.02))
+    return metrics
 
 
 def _errors(output, targets: Targets) -> dict[str, float]:
@@ -446,7 +475,8 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: _Dist) -> T
         ids = [d.device.index] if d.device.type == "cuda" else None
         ddp = DistributedDataParallel(model, device_ids=ids, broadcast_buffers=False)
     total, log_every = config.optim.steps, config.log.every
-    batches = StepBatches(data.train_indices, config.optim.batch_size, config.seed, start, total, d.rank, d.world)
+    batches = StepBatches(sampling_groups(data, config.data.sample_by), config.optim.batch_size, config.seed, start,
+                          total, d.rank, d.world)
     loader = _loader(data.train, caches[0], batches, config.data.num_workers)
     generator = torch.Generator(device=d.device)
 
@@ -551,7 +581,10 @@ def _validate(model, data: TrainData, cache, config: TrainConfig, d: _Dist, bf16
     metrics = evaluate(model, data.val, data.val_indices, config.optim.batch_size, d.device, bf16, config.seed, cache)
     for k, v in metrics.items():
         writer.add_scalar(f"val/{k}", v, step)
-    tqdm.write(f"step {step} validation: position error {metrics['position_error'] * 100:.2f} cm, "
+    tasks = sorted(k.split("/")[0] for k in metrics if k.endswith("/position_within_2cm"))
+    by_task = ", ".join(f"{t} {metrics[f'{t}/position_within_2cm'] * 100:.0f}%" for t in tasks)
+    tqdm.write(f"step {step} validation: position error {metrics['position_error'] * 100:.2f} cm "
+               f"(within 2 cm: {metrics['position_within_2cm'] * 100:.0f}%; {by_task}), "
                f"rotation error {metrics['rotation_error_deg']:.1f} deg, "
                f"gripper accuracy {metrics['gripper_accuracy'] * 100:.0f}%")
     return metrics

@@ -26,7 +26,7 @@ from .config import Act3DConfig, ConfigError
 from .fpn import COARSE_STRIDE, FINE_STRIDE, CoarseFineFPN, FineFeatures
 from .ghost_points import clamp_to_box, sample_in_ball, sample_in_box
 from .language import build_text_encoder
-from .lifting import crop_to_box, token_positions
+from .lifting import crop_to_box, token_means, token_positions
 from .rope3d import Rotary3D
 
 CONFIG_NAME = "config.json"
@@ -160,6 +160,8 @@ class Act3D(nn.Module):
         if self.text_encoder is not None:
             self.language_proj = nn.Linear(self.text_encoder.dim, C)
             self.language_attention = CrossAttentionStack(C, config.num_heads, config.num_language_layers)
+        # token_colour: each visual token also gets an embedding of its lifted pixels' mean RGB
+        self.colour_embed = _mlp(3, C, C) if config.token_colour else None
         self.proprio_embed = _mlp(5, C, C)  # quaternion (4) + gripper open (1); position via encoding
         self.ghost_embed = nn.Parameter(torch.randn(1, 1, C) * 0.02)
         self.query_embed = nn.Parameter(torch.randn(1, 1, C) * 0.02)
@@ -213,8 +215,9 @@ class Act3D(nn.Module):
             return Context(feats, rotation, mask)
         return Context(feats, rotation, mask, language.features, language.mask)
 
-    def _nearest_fine_tokens(self, fine: FineFeatures, fine_pos, fine_valid, anchor, n_cam, K, language):
-        """The K fine tokens nearest ``anchor`` (B, 3): features (B, K, C), positions (B, K, 3), mask."""
+    def _nearest_fine_tokens(self, fine: FineFeatures, fine_pos, fine_valid, fine_rgb, anchor, n_cam, K, language):
+        """The K fine tokens nearest ``anchor`` (B, 3): features (B, K, C), positions (B, K, 3), mask.
+        fine_rgb (B, N, 3) mean token colours, or None without ``token_colour``."""
         B = anchor.shape[0]
         dist = (fine_pos - anchor[:, None]).norm(dim=-1).masked_fill(~fine_valid, float("inf"))
         K = min(K, dist.shape[1])
@@ -224,6 +227,8 @@ class Act3D(nn.Module):
         feats = fine.gather(image, idx % hw)
         positions = torch.gather(fine_pos, 1, idx[..., None].expand(-1, -1, 3))
         mask = torch.gather(fine_valid, 1, idx)
+        if fine_rgb is not None:
+            feats = feats + self.colour_embed(torch.gather(fine_rgb, 1, idx[..., None].expand(-1, -1, 3)))
         return self._condition_on_language(feats, language), positions, mask
 
     def forward(
@@ -273,6 +278,12 @@ class Act3D(nn.Module):
         coarse_valid = coarse_valid.reshape(B, -1)
         fine_pos = fine_pos.flatten(2).transpose(1, 2).reshape(B, -1, 3)
         fine_valid = fine_valid.reshape(B, -1)
+        fine_rgb = None
+        if self.colour_embed is not None:
+            rgb = inputs.rgb.flatten(0, 1).float()
+            coarse_rgb = token_means(rgb, valid, COARSE_STRIDE).flatten(2).transpose(1, 2).reshape(B, -1, 3)
+            coarse_tokens = coarse_tokens + self.colour_embed(coarse_rgb)
+            fine_rgb = token_means(rgb, valid, FINE_STRIDE).flatten(2).transpose(1, 2).reshape(B, -1, 3)
         num_fine = cfg.num_fine_tokens or coarse_tokens.shape[1]  # default: as many as coarse tokens
 
         language = None
@@ -305,7 +316,7 @@ class Act3D(nn.Module):
                     context = fine_cache
                 else:
                     tokens, pos, mask = self._nearest_fine_tokens(
-                        fine, fine_pos, fine_valid, anchor, n_cam, num_fine, language
+                        fine, fine_pos, fine_valid, fine_rgb, anchor, n_cam, num_fine, language
                     )
                     context = fine_cache = self._context(tokens, pos, mask, proprio, language)
                 query_pos = anchor[:, None]

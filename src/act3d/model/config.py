@@ -58,6 +58,9 @@ class Act3DConfig:
     # visual tokens lift only pixels inside the workspace grown by this margin (metres); None keeps every
     # pixel (the public code). Far background under a token drags its mean position off small objects.
     scene_crop_margin: float | None = 0.0
+    # add a learned embedding of each visual token's mean pixel colour (RGB of the pixels it lifts) to its
+    # features: a direct colour cue for small objects when the backbone is not aligned with language
+    token_colour: bool = False
     # --- losses ---
     target_temperature: float = 0.01  # metres: soft target softmax(-distance / temperature)
     position_loss_weight: float = 1.0

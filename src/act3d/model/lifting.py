@@ -15,12 +15,21 @@ def token_positions(xyz: torch.Tensor, valid: torch.Tensor, stride: int) -> tupl
         positions (N, 3, H/stride, W/stride) metres (0 where no valid pixel);
         token_valid (N, H/stride, W/stride) bool: at least one valid pixel under the token.
     """
-    weight = valid.unsqueeze(1).to(xyz.dtype)
-    summed = F.avg_pool2d(torch.where(valid.unsqueeze(1), xyz, 0.0) * 1.0, stride) * stride**2
+    return token_means(xyz, valid, stride), token_valid_mask(valid, stride)
+
+
+def token_means(values: torch.Tensor, valid: torch.Tensor, stride: int) -> torch.Tensor:
+    """Mean of ``values`` (N, D, H, W) over the valid pixels of each ``stride`` x ``stride`` cell:
+    (N, D, H/stride, W/stride), 0 where the cell has no valid pixel (positions, colours)."""
+    weight = valid.unsqueeze(1).to(values.dtype)
+    summed = F.avg_pool2d(torch.where(valid.unsqueeze(1), values, 0.0) * 1.0, stride) * stride**2
     count = F.avg_pool2d(weight, stride) * stride**2
-    token_valid = count[:, 0] > 0.5
-    positions = summed / count.clamp(min=1.0)
-    return positions, token_valid
+    return summed / count.clamp(min=1.0)
+
+
+def token_valid_mask(valid: torch.Tensor, stride: int) -> torch.Tensor:
+    """(N, H/stride, W/stride) bool: the cell holds at least one valid pixel."""
+    return F.max_pool2d(valid.unsqueeze(1).float(), stride)[:, 0] > 0.5
 
 
 def crop_to_box(xyz: torch.Tensor, valid: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,

@@ -73,11 +73,14 @@ def act3d_loss(output: Act3DOutput, targets: Targets, config: Act3DConfig) -> di
 
 @torch.no_grad()
 def prediction_errors(output: Act3DOutput, targets: Targets) -> dict[str, torch.Tensor]:
-    """Per-batch diagnostics: position error (m) per stage and final, rotation error (rad), accuracies."""
+    """Per-batch diagnostics: position error (m) per stage and final, fraction of positions within 2 cm,
+    rotation error (rad), accuracies."""
     out = {}
     for s, stage in enumerate(output.stages):
         out[f"position_error_stage{s}"] = (stage.selected - targets.position).norm(dim=-1).mean()
-    out["position_error"] = (output.position - targets.position).norm(dim=-1).mean()
+    distance = (output.position - targets.position).norm(dim=-1)
+    out["position_error"] = distance.mean()
+    out["position_within_2cm"] = (distance < 0.02).float().mean()
     dot = (output.quat * targets.quat).sum(-1).abs().clamp(max=1.0)
     out["rotation_error"] = (2 * torch.arccos(dot)).mean()
     out["gripper_accuracy"] = ((output.gripper_open_logit > 0).float() == targets.gripper_open).float().mean()
