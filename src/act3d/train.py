@@ -55,6 +55,7 @@ from act3d.data.dataset import KeyposeDataset, collate
 from act3d.data.store import DemoReader
 from act3d.feature_cache_features import BackboneFeatureCache
 from act3d.model import Act3D, Act3DInputs, Targets, act3d_loss, prediction_errors
+from act3d.model.losses import WITHIN_2CM
 
 # fields that may change between a run and its resumption (everything else must match the checkpoint)
 RESUMABLE_CHANGES = ("optim.steps", "log.", "checkpoint.", "output_dir", "data.num_workers", "data.cache_dir")
@@ -344,7 +345,7 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
     metrics = {k: v / count for k, v in totals.items()}
     for task, errors in sorted(per_task.items()):
         metrics[f"{task}/position_error"] = float(np.mean(errors))
-        metrics[f"{task}/position_within_2cm"] = float(np.mean(np.array(errors) < 0.02))
+        metrics[f"{task}/position_within_2cm"] = float(np.mean(np.array(errors) < WITHIN_2CM))
     return metrics
 
 

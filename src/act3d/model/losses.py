@@ -17,6 +17,9 @@ import torch.nn.functional as F
 from .act3d import Act3DOutput
 from .config import Act3DConfig
 
+#: metres: a predicted position this close to the truth counts in ``position_within_2cm``
+WITHIN_2CM = 0.02
+
 
 @dataclass
 class Targets:
@@ -80,7 +83,7 @@ def prediction_errors(output: Act3DOutput, targets: Targets) -> dict[str, torch.
         out[f"position_error_stage{s}"] = (stage.selected - targets.position).norm(dim=-1).mean()
     distance = (output.position - targets.position).norm(dim=-1)
     out["position_error"] = distance.mean()
-    out["position_within_2cm"] = (distance < 0.02).float().mean()
+    out["position_within_2cm"] = (distance < WITHIN_2CM).float().mean()
     dot = (output.quat * targets.quat).sum(-1).abs().clamp(max=1.0)
     out["rotation_error"] = (2 * torch.arccos(dot)).mean()
     out["gripper_accuracy"] = ((output.gripper_open_logit > 0).float() == targets.gripper_open).float().mean()
