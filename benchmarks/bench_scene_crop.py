@@ -1,7 +1,7 @@
 """How well stage-0 (coarse, stride-8) tokens locate the target, with and without the workspace crop.
 
 Records expert demos of one task (or reads --demos), lifts every keypose observation to coarse tokens
-as the model does (`act3d.model.lifting.crop_to_box` and `token_positions`), with the pixels outside the workspace box
+as the model does (`act3d.model.lifting.crop_to_box` and `lift_tokens`), with the pixels outside the workspace box
 grown by each margin dropped (None = every pixel, as the public code), and prints JSON: per margin, the
 distance (metres) from the true keypose position to the nearest coarse token, mean and max.
 
@@ -26,7 +26,7 @@ def nearest_token_distances(path: str, margins: list[float | None], bounds_margi
     from act3d.data.bounds import compute_bounds
     from act3d.data.dataset import KeyposeDataset
     from act3d.model.fpn import COARSE_STRIDE
-    from act3d.model.lifting import crop_to_box, token_positions
+    from act3d.model.lifting import crop_to_box, lift_tokens
 
     bounds = compute_bounds([path], margin=bounds_margin)  # as training stores them in the model config
     lower = torch.tensor(bounds.lower, dtype=torch.float32)
@@ -40,7 +40,7 @@ def nearest_token_distances(path: str, margins: list[float | None], bounds_margi
             valid = sample["valid"]
             if margin is not None:
                 valid = crop_to_box(sample["xyz"], valid, lower, upper, margin)
-            pos, token_valid = token_positions(sample["xyz"], valid, COARSE_STRIDE)
+            pos, token_valid, _ = lift_tokens(sample["xyz"], valid, COARSE_STRIDE)
             pos = pos.permute(0, 2, 3, 1)[token_valid]
             distances.append(float((pos - sample["target_position"]).norm(dim=-1).min()))
         d = np.array(distances)

@@ -8,7 +8,7 @@ from torchvision.ops import FeaturePyramidNetwork
 from act3d.model.backbones import EfficientNetLite0
 from act3d.model.fpn import CoarseFineFPN
 from act3d.model.ghost_points import sample_in_ball, sample_in_box
-from act3d.model.lifting import token_positions
+from act3d.model.lifting import lift_tokens
 
 
 def test_fpn_matches_torchvision_and_lazy_fine_gather_matches_full_map():
@@ -37,15 +37,21 @@ def test_fpn_matches_torchvision_and_lazy_fine_gather_matches_full_map():
     assert torch.allclose(got[0], want, atol=1e-5)
 
 
-def test_token_position_is_mean_of_valid_pixels_and_empty_tokens_masked():
+def test_token_position_and_colour_are_means_of_valid_pixels_and_empty_tokens_masked():
     xyz = torch.arange(2 * 3 * 4 * 4, dtype=torch.float32).reshape(2, 3, 4, 4)
     valid = torch.ones(2, 4, 4, dtype=torch.bool)
     valid[0, 0, 0] = False  # one invalid pixel in the first 2x2 token
     valid[1, 2:, 2:] = False  # a token with no valid pixel
-    pos, ok = token_positions(xyz, valid, 2)
+    pos, ok, _ = lift_tokens(xyz, valid, 2)
     cell = xyz[0, :, 0:2, 0:2].reshape(3, 4)[:, 1:]
     assert torch.allclose(pos[0, :, 0, 0], cell.mean(dim=1))
     assert not ok[1, 1, 1] and ok[1, 0, 0] and ok.sum() == 7
+    # colours are pooled over the same valid pixels, in the same pass, without changing positions
+    rgb = torch.rand(2, 3, 4, 4)
+    pos_c, ok_c, colour = lift_tokens(xyz, valid, 2, rgb)
+    assert torch.equal(pos_c, pos) and torch.equal(ok_c, ok) and colour.shape == (2, 3, 2, 2)
+    assert torch.allclose(colour[0, :, 0, 0], rgb[0, :, 0:2, 0:2].reshape(3, 4)[:, 1:].mean(dim=1))
+    assert torch.all(colour[1, :, 1, 1] == 0)
 
 
 def test_ghost_points_in_box_and_ball_even_for_far_anchor():

@@ -26,7 +26,7 @@ from .config import Act3DConfig, ConfigError
 from .fpn import COARSE_STRIDE, FINE_STRIDE, CoarseFineFPN, FineFeatures
 from .ghost_points import clamp_to_box, sample_in_ball, sample_in_box
 from .language import build_text_encoder
-from .lifting import crop_to_box, token_means, token_positions
+from .lifting import crop_to_box, lift_tokens
 from .rope3d import Rotary3D
 
 CONFIG_NAME = "config.json"
@@ -140,6 +140,11 @@ class Act3DOutput:
 
 def _mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(d_in, d_hidden), nn.ReLU(), nn.Linear(d_hidden, d_out))
+
+
+def _per_sample_tokens(maps: torch.Tensor, B: int) -> torch.Tensor:
+    """(B * n_cam, D, h, w) per-camera maps -> (B, n_cam * h * w, D) tokens, cameras in order."""
+    return maps.flatten(2).transpose(1, 2).reshape(B, -1, maps.shape[1])
 
 
 class Act3D(nn.Module):
@@ -270,20 +275,18 @@ class Act3D(nn.Module):
         xyz, valid = inputs.xyz.flatten(0, 1).float(), inputs.valid.flatten(0, 1)
         if cfg.scene_crop_margin is not None:
             valid = crop_to_box(xyz, valid, lower, upper, cfg.scene_crop_margin)
-        coarse_pos, coarse_valid = token_positions(xyz, valid, COARSE_STRIDE)
-        fine_pos, fine_valid = token_positions(xyz, valid, FINE_STRIDE)
+        rgb = inputs.rgb.flatten(0, 1).float() if self.colour_embed is not None else None
+        coarse_pos, coarse_valid, coarse_rgb = lift_tokens(xyz, valid, COARSE_STRIDE, rgb)
+        fine_pos, fine_valid, fine_rgb = lift_tokens(xyz, valid, FINE_STRIDE, rgb)
         C = cfg.embedding_dim
-        coarse_tokens = coarse_map.flatten(2).transpose(1, 2).reshape(B, -1, C)
-        coarse_pos = coarse_pos.flatten(2).transpose(1, 2).reshape(B, -1, 3)
+        coarse_tokens = _per_sample_tokens(coarse_map, B)
+        coarse_pos = _per_sample_tokens(coarse_pos, B)
         coarse_valid = coarse_valid.reshape(B, -1)
-        fine_pos = fine_pos.flatten(2).transpose(1, 2).reshape(B, -1, 3)
+        fine_pos = _per_sample_tokens(fine_pos, B)
         fine_valid = fine_valid.reshape(B, -1)
-        fine_rgb = None
         if self.colour_embed is not None:
-            rgb = inputs.rgb.flatten(0, 1).float()
-            coarse_rgb = token_means(rgb, valid, COARSE_STRIDE).flatten(2).transpose(1, 2).reshape(B, -1, 3)
-            coarse_tokens = coarse_tokens + self.colour_embed(coarse_rgb)
-            fine_rgb = token_means(rgb, valid, FINE_STRIDE).flatten(2).transpose(1, 2).reshape(B, -1, 3)
+            coarse_tokens = coarse_tokens + self.colour_embed(_per_sample_tokens(coarse_rgb, B))
+            fine_rgb = _per_sample_tokens(fine_rgb, B)
         num_fine = cfg.num_fine_tokens or coarse_tokens.shape[1]  # default: as many as coarse tokens
 
         language = None

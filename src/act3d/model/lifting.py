@@ -6,30 +6,28 @@ import torch
 import torch.nn.functional as F
 
 
-def token_positions(xyz: torch.Tensor, valid: torch.Tensor, stride: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Average valid pixel positions over non-overlapping ``stride`` x ``stride`` cells.
+def lift_tokens(
+    xyz: torch.Tensor, valid: torch.Tensor, stride: int, rgb: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Average the valid pixels of each non-overlapping ``stride`` x ``stride`` cell (one pooling
+    pass for positions and colours).
 
     Args:
         xyz: (N, 3, H, W) world metres per pixel. valid: (N, H, W) bool.
+        rgb: optional (N, 3, H, W) colours in [0, 1].
     Returns:
         positions (N, 3, H/stride, W/stride) metres (0 where no valid pixel);
-        token_valid (N, H/stride, W/stride) bool: at least one valid pixel under the token.
+        token_valid (N, H/stride, W/stride) bool: at least one valid pixel under the token;
+        colours (N, 3, H/stride, W/stride) mean valid-pixel colour (0 where none), or None without ``rgb``.
     """
-    return token_means(xyz, valid, stride), token_valid_mask(valid, stride)
-
-
-def token_means(values: torch.Tensor, valid: torch.Tensor, stride: int) -> torch.Tensor:
-    """Mean of ``values`` (N, D, H, W) over the valid pixels of each ``stride`` x ``stride`` cell:
-    (N, D, H/stride, W/stride), 0 where the cell has no valid pixel (positions, colours)."""
-    weight = valid.unsqueeze(1).to(values.dtype)
-    summed = F.avg_pool2d(torch.where(valid.unsqueeze(1), values, 0.0) * 1.0, stride) * stride**2
-    count = F.avg_pool2d(weight, stride) * stride**2
-    return summed / count.clamp(min=1.0)
-
-
-def token_valid_mask(valid: torch.Tensor, stride: int) -> torch.Tensor:
-    """(N, H/stride, W/stride) bool: the cell holds at least one valid pixel."""
-    return F.max_pool2d(valid.unsqueeze(1).float(), stride)[:, 0] > 0.5
+    values = xyz if rgb is None else torch.cat([xyz, rgb.to(xyz.dtype)], dim=1)
+    mask = valid.unsqueeze(1)
+    area = stride**2
+    summed = F.avg_pool2d(torch.where(mask, values, 0.0), stride) * area
+    count = F.avg_pool2d(mask.to(values.dtype), stride) * area
+    means = summed / count.clamp(min=1.0)
+    token_valid = count[:, 0] > 0.5
+    return means[:, :3], token_valid, (None if rgb is None else means[:, 3:])
 
 
 def crop_to_box(xyz: torch.Tensor, valid: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,
