@@ -21,10 +21,10 @@ from pathlib import Path
 
 import torch
 from safetensors.torch import load_file, save_file
-from tqdm import tqdm
 
 from act3d.data.schema import DataError
 from act3d.data.store import DemoReader
+from act3d.progress import progress_bar
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 _KEY_RE = re.compile(r"^[0-9a-f]{16}$")
@@ -102,7 +102,7 @@ class FeatureCacheStore:
     ) -> int:
         """Compute and store every missing entry (``compute(name) -> tensors``); returns how many."""
         todo = [n for n in names if n not in self]
-        for name in tqdm(todo, desc="feature cache", unit="entry", disable=not progress):
+        for name in progress_bar(todo, desc="feature cache", unit="entry", disable=not progress):
             self.put(name, compute(name))
         return len(todo)
 

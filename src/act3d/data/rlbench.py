@@ -31,12 +31,12 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
-from tqdm import tqdm
 
 from act3d.data.keyposes import KeyposeConfig, detect_keyposes
 from act3d.data.schema import CameraFrames, DataError, Demo
 from act3d.data.store import DemoReader, DemoWriter
 from act3d.geometry import quat_normalize
+from act3d.progress import progress_bar
 
 DEPTH_SCALE = 2**24 - 1
 
@@ -317,7 +317,7 @@ def import_rlbench(
             done = {view.metadata.get("source") for view in reader}
     summary = ImportSummary()
     with DemoWriter(dst) as writer:
-        for episode in tqdm(episodes, desc="import rlbench", unit="episode", disable=not progress):
+        for episode in progress_bar(episodes, desc="import rlbench", unit="episode", disable=not progress):
             if str(episode.resolve()) in done:
                 summary.skipped.append(str(episode))
                 continue

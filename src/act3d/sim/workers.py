@@ -13,8 +13,7 @@ import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable, Iterator
 
-from tqdm import tqdm
-
+from act3d.progress import progress_bar
 from act3d.sim.env import EnvConfig, SimEnv
 
 _ENVS: dict[str, SimEnv] = {}
@@ -57,10 +56,10 @@ def run_jobs(
     if workers == 1:
         _init(config, shared_values)
         results: Iterable = map(fn, jobs)
-        yield from tqdm(results, total=len(jobs), desc=desc, unit="ep")
+        yield from progress_bar(results, total=len(jobs), desc=desc, unit="ep")
         return
     ctx = mp.get_context("spawn")
     n = min(workers, len(jobs))
     threads = max(1, (os.cpu_count() or 1) // n)
     with ctx.Pool(n, initializer=_init, initargs=(config, shared_values, threads)) as pool:
-        yield from tqdm(pool.imap(fn, jobs), total=len(jobs), desc=desc, unit="ep")
+        yield from progress_bar(pool.imap(fn, jobs), total=len(jobs), desc=desc, unit="ep")
