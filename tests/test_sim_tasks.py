@@ -23,6 +23,18 @@ def test_registry_covers_the_benchmark():
         assert task.example_instruction(len(task.variations) - 1)
 
 
+def test_colour_tasks_name_one_variation_per_colour():
+    from act3d.sim.tasks.base import COLOR_NAMES, ColourTask
+
+    colour_tasks = [t for t in TASKS.values() if issubclass(t, ColourTask)]
+    assert len(colour_tasks) >= 4
+    for task in colour_tasks:
+        assert task.variations == tuple(f"{c} {task.colour_of}" for c in COLOR_NAMES)
+        assert COLOR_NAMES[2] in task.example_instruction(2)
+    with pytest.raises(TypeError, match="colour_of"):
+        type("Unnamed", (ColourTask,), {"name": "unnamed"})
+
+
 def test_unknown_task_lists_the_valid_ones():
     with pytest.raises(ValueError, match="valid tasks: .*pick_and_lift"):
         get_task("pick_up_cup")

@@ -168,3 +168,20 @@ class Task:
     def on_table(half_height: float) -> float:
         """z of an object's centre resting on the table."""
         return TABLE_TOP_Z + half_height
+
+
+class ColourTask(Task):
+    """A task whose variation is the colour of the object it names: ``variations`` are
+    ``"<colour> <colour_of>"`` for every colour of :data:`COLORS`; the template argument is ``color``."""
+
+    colour_of: ClassVar[str] = ""
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if not cls.colour_of:
+            raise TypeError(f"{cls.__name__}: set colour_of (the object the colour names)")
+        cls.variations = tuple(f"{c} {cls.colour_of}" for c in COLOR_NAMES)
+
+    @classmethod
+    def variation_args(cls, variation: int) -> dict:
+        return {"color": COLOR_NAMES[variation]}

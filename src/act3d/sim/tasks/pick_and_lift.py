@@ -6,9 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from act3d.sim.tasks.base import (
-    COLOR_NAMES,
     COLORS,
-    Task,
+    ColourTask,
     box_body,
     grasp_yaw,
     named_and_distractor_colors,
@@ -23,16 +22,12 @@ HALF = 0.02
 LIFT = 0.15
 
 
-class PickAndLift(Task):
+class PickAndLift(ColourTask):
     name = "pick_and_lift"
     templates = (
         "pick up the {color} block and lift it", "lift the {color} cube", "grasp the {color} block and raise it",
     )
-    variations = tuple(f"{c} block" for c in COLOR_NAMES)
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"color": COLOR_NAMES[variation]}
+    colour_of = "block"
 
     @classmethod
     def objects_xml(cls) -> str:

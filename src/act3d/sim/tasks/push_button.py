@@ -4,10 +4,9 @@ close the gripper, go above the button, press it. 3 keyposes."""
 from __future__ import annotations
 
 from act3d.sim.tasks.base import (
-    COLOR_NAMES,
     COLORS,
     TABLE_TOP_Z,
-    Task,
+    ColourTask,
     keypose,
     named_and_distractor_colors,
     sample_positions,
@@ -21,14 +20,10 @@ CAP_HALF_H = 0.008
 PRESSED = 0.008
 
 
-class PushButton(Task):
+class PushButton(ColourTask):
     name = "push_button"
     templates = ("push the {color} button", "press the {color} button", "push down the {color} button")
-    variations = tuple(f"{c} button" for c in COLOR_NAMES)
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"color": COLOR_NAMES[variation]}
+    colour_of = "button"
 
     @classmethod
     def objects_xml(cls) -> str:

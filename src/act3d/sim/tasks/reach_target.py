@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from act3d.sim.tasks.base import (
-    COLOR_NAMES,
     COLORS,
     TABLE_TOP_Z,
-    Task,
+    ColourTask,
     keypose,
     named_and_distractor_colors,
     sample_positions,
@@ -19,14 +18,10 @@ N_TARGETS = 3
 RADIUS = 0.025
 
 
-class ReachTarget(Task):
+class ReachTarget(ColourTask):
     name = "reach_target"
     templates = ("reach the {color} target", "touch the {color} ball with the gripper", "go to the {color} sphere")
-    variations = tuple(f"{c} target" for c in COLOR_NAMES)
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"color": COLOR_NAMES[variation]}
+    colour_of = "target"
 
     @classmethod
     def objects_xml(cls) -> str:

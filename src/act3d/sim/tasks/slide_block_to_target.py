@@ -9,7 +9,7 @@ from act3d.sim.tasks.base import (
     COLOR_NAMES,
     COLORS,
     TABLE_TOP_Z,
-    Task,
+    ColourTask,
     box_body,
     keypose,
     top_down_quat,
@@ -21,17 +21,13 @@ N_TARGETS = 2
 FINGER = 0.012  # half thickness of the closed fingers
 
 
-class SlideBlockToTarget(Task):
+class SlideBlockToTarget(ColourTask):
     name = "slide_block_to_target"
     templates = (
         "slide the block to the {color} target", "push the cube onto the {color} square",
         "slide the block onto the {color} area",
     )
-    variations = tuple(f"{c} target" for c in COLOR_NAMES)
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"color": COLOR_NAMES[variation]}
+    colour_of = "target"
 
     @classmethod
     def objects_xml(cls) -> str:
