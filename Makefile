@@ -10,7 +10,10 @@ export PYOPENGL_PLATFORM ?= egl
 
 .PHONY: install system-deps test lint quickstart bench clean
 
+# The environment takes about 7.5 GB (torch 2.14.1 is a CUDA build): say so before pip runs out of space.
 $(VENV)/.installed: pyproject.toml
+	@free=$$(df -Pk . | awk 'NR==2 {print int($$4 / 1048576)}'); [ "$$free" -ge 8 ] || \
+	  echo "warning: $$free GB free on this disk; $(VENV) needs about 7.5 GB" >&2
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
