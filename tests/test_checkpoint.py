@@ -49,6 +49,24 @@ def test_layout_last_and_keep_last(tmp_path):
     assert Act3D.from_pretrained(path / "pretrained_model").config.extra["cameras"] == ["front"]
 
 
+def test_checkpoints_and_pretrained_models_get_the_umask_modes_not_private_ones(tmp_path):
+    """mkdtemp and safetensors create 0700 / 0600 entries: a checkpoint on a shared disk would be
+    unreadable to everyone but its writer."""
+    old = os.umask(0o022)
+    try:
+        model = tiny_model()
+        path = save_checkpoint(tmp_path / "run", 1, model, stepped_optimizer(model), {})
+        bare = model.save_pretrained(tmp_path / "bare")
+    finally:
+        os.umask(old)
+    for folder in (path, bare):
+        entries = [folder] + list(folder.rglob("*"))
+        assert len(entries) >= 3
+        for entry in entries:
+            want = 0o755 if entry.is_dir() else 0o644
+            assert entry.stat().st_mode & 0o777 == want, entry
+
+
 def test_reload_restores_weights_optimizer_and_rng(tmp_path):
     model = tiny_model(seed=0)
     opt = stepped_optimizer(model)

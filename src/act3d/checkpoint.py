@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from act3d.atomic import replace_directory
+from act3d.atomic import replace_directory, usual_modes
 from act3d.model import Act3D
 from act3d.model.act3d import WEIGHTS_NAME
 
@@ -36,9 +36,6 @@ RNG_FILE = "rng_state.pt"
 STEP_FILE = "training_step.json"
 TRAIN_CONFIG_FILE = "train_config.json"
 LAST = "last"
-_umask = os.umask(0)
-os.umask(_umask)
-_FOLDER_MODE = 0o777 & ~_umask
 
 
 def checkpoints_dir(output_dir: str | os.PathLike) -> Path:
@@ -103,12 +100,11 @@ def save_checkpoint(
         model.save_pretrained(tmp / PRETRAINED)
         state = tmp / TRAINING_STATE
         state.mkdir()
-        for folder in (tmp, tmp / PRETRAINED):  # mkdtemp makes private folders: use the usual mode
-            folder.chmod(_FOLDER_MODE)
         torch.save(optimizer.state_dict(), state / OPTIMIZER_FILE)
         torch.save(_rng_state(), state / RNG_FILE)
         (state / STEP_FILE).write_text(json.dumps({"step": step}) + "\n")
         (state / TRAIN_CONFIG_FILE).write_text(json.dumps(train_config, indent=2) + "\n")
+        usual_modes(tmp)
         replace_directory(tmp, final)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

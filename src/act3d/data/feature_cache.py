@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
+from act3d.atomic import usual_modes
 from act3d.data.schema import DataError
 from act3d.data.store import DemoReader
 from act3d.progress import progress_bar
@@ -82,6 +83,7 @@ class FeatureCacheStore:
         os.close(fd)
         try:
             save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, tmp)
+            usual_modes(tmp)
             os.replace(tmp, self._path(name))
         finally:
             if os.path.exists(tmp):

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from act3d.atomic import replace_directory
+from act3d.atomic import replace_directory, usual_modes
 
 from .attention import Context, CrossAttentionStack
 from .backbones import build_backbone, build_open_clip_rn50
@@ -361,6 +361,7 @@ class Act3D(nn.Module):
         tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
         self.config.save(tmp / CONFIG_NAME)
         save_file(self._saved_state(), str(tmp / WEIGHTS_NAME), metadata={"format": "pt"})
+        usual_modes(tmp)
         replace_directory(tmp, directory)
         return directory
 
