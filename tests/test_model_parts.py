@@ -35,6 +35,19 @@ def test_fpn_matches_torchvision_and_lazy_fine_gather_matches_full_map():
     got = fine.gather(image, flat)
     want = full.flatten(2)[image[0], :, flat[0]]
     assert torch.allclose(got[0], want, atol=1e-5)
+    # and the gradients of the trainable convs agree (the lazy path is what training differentiates)
+    weights = torch.randn(got.shape)
+    lazy_grads = torch.autograd.grad((got * weights).sum(), list(ours.parameters()), allow_unused=True)
+    _, fine = ours(feats)
+    full_grads = torch.autograd.grad((fine.full().flatten(2)[image[0], :, flat[0]][None] * weights).sum(),
+                                     list(ours.parameters()), allow_unused=True)
+    used = 0
+    for a, b in zip(lazy_grads, full_grads, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert torch.allclose(a, b, atol=1e-4)
+            used += 1
+    assert used == 2 * 5 + 2  # every lateral conv (weight, bias) feeds the fine level, and its output conv
 
 
 def test_token_position_and_colour_are_means_of_valid_pixels_and_empty_tokens_masked():
