@@ -17,6 +17,7 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torch.profiler import record_function
 
 from act3d.atomic import replace_directory, usual_modes
 
@@ -147,6 +148,23 @@ def _per_sample_tokens(maps: torch.Tensor, B: int) -> torch.Tensor:
     return maps.flatten(2).transpose(1, 2).reshape(B, -1, maps.shape[1])
 
 
+def _valid_first(tokens: torch.Tensor, positions: torch.Tensor, valid: torch.Tensor):
+    """Each sample's tokens reordered valid-first and cut to the batch's largest valid count.
+
+    tokens (B, N, C), positions (B, N, 3), valid (B, N) bool -> the same with N' <= N. Masked tokens
+    never change a valid token's result (as keys they are masked; as queries their outputs are never
+    read), so this only saves work: at 128x128 with the workspace crop about 40% of the coarse tokens
+    see no workspace pixel.
+    """
+    keep = max(1, int(valid.sum(dim=1).max()))
+    order = torch.argsort((~valid).to(torch.uint8), dim=1, stable=True)[:, :keep]
+
+    def take(x: torch.Tensor) -> torch.Tensor:
+        return torch.gather(x, 1, order[..., None].expand(-1, -1, x.shape[-1]))
+
+    return take(tokens), take(positions), torch.gather(valid, 1, order)
+
+
 class Act3D(nn.Module):
     def __init__(self, config: Act3DConfig):
         super().__init__()
@@ -267,17 +285,20 @@ class Act3D(nn.Module):
         # --- visual tokens lifted to 3D ---
         if backbone_features is None:
             images = inputs.rgb.flatten(0, 1).contiguous(memory_format=torch.channels_last)
-            with torch.no_grad() if not any(p.requires_grad for p in self.backbone.parameters()) else nullcontext():
+            frozen = not any(p.requires_grad for p in self.backbone.parameters())
+            with record_function("backbone"), torch.no_grad() if frozen else nullcontext():
                 feature_maps = self.backbone(images)
         else:
             feature_maps = list(backbone_features)
-        coarse_map, fine = self.fpn(feature_maps)
-        xyz, valid = inputs.xyz.flatten(0, 1).float(), inputs.valid.flatten(0, 1)
-        if cfg.scene_crop_margin is not None:
-            valid = crop_to_box(xyz, valid, lower, upper, cfg.scene_crop_margin)
-        rgb = inputs.rgb.flatten(0, 1).float() if self.colour_embed is not None else None
-        coarse_pos, coarse_valid, coarse_rgb = lift_tokens(xyz, valid, COARSE_STRIDE, rgb)
-        fine_pos, fine_valid, fine_rgb = lift_tokens(xyz, valid, FINE_STRIDE, rgb)
+        with record_function("fpn"):
+            coarse_map, fine = self.fpn(feature_maps)
+        with record_function("lifting"):
+            xyz, valid = inputs.xyz.flatten(0, 1).float(), inputs.valid.flatten(0, 1)
+            if cfg.scene_crop_margin is not None:
+                valid = crop_to_box(xyz, valid, lower, upper, cfg.scene_crop_margin)
+            rgb = inputs.rgb.flatten(0, 1).float() if self.colour_embed is not None else None
+            coarse_pos, coarse_valid, coarse_rgb = lift_tokens(xyz, valid, COARSE_STRIDE, rgb)
+            fine_pos, fine_valid, fine_rgb = lift_tokens(xyz, valid, FINE_STRIDE, rgb)
         C = cfg.embedding_dim
         coarse_tokens = _per_sample_tokens(coarse_map, B)
         coarse_pos = _per_sample_tokens(coarse_pos, B)
@@ -288,12 +309,14 @@ class Act3D(nn.Module):
             coarse_tokens = coarse_tokens + self.colour_embed(_per_sample_tokens(coarse_rgb, B))
             fine_rgb = _per_sample_tokens(fine_rgb, B)
         num_fine = cfg.num_fine_tokens or coarse_tokens.shape[1]  # default: as many as coarse tokens
+        coarse_tokens, coarse_pos, coarse_valid = _valid_first(coarse_tokens, coarse_pos, coarse_valid)
 
         language = None
         if self.text_encoder is not None:
             lang = self.language_proj(inputs.instruction_tokens.float())
             language = Context(lang, None, inputs.instruction_mask)
-        coarse_tokens = self._condition_on_language(coarse_tokens, language)
+        with record_function("language"):
+            coarse_tokens = self._condition_on_language(coarse_tokens, language)
         quat = inputs.ee_quat * torch.where(inputs.ee_quat[:, 3:] < 0, -1.0, 1.0)  # canonical sign
         proprio_feat = self.proprio_embed(torch.cat([quat, inputs.gripper_open[:, None].float()], -1))
         proprio = (proprio_feat[:, None], inputs.ee_position[:, None].float())
@@ -306,36 +329,37 @@ class Act3D(nn.Module):
         anchor = None
         fine_cache = None
         for s in range(cfg.num_stages):
-            if s == 0:
-                ghost = sample_in_box(B, per_stage, lower, upper, generator)
-                context = coarse_context
-                query_pos = None
-            else:
-                anchor = clamp_to_box(target_position.float() if use_truth else stages[-1].selected, lower, upper)
-                ghost = sample_in_ball(anchor, per_stage, cfg.ball_diameters[s - 1], generator)
-                if cfg.fine_context == "global_coarse":
+            with record_function(f"stage{s}"):
+                if s == 0:
+                    ghost = sample_in_box(B, per_stage, lower, upper, generator)
                     context = coarse_context
-                elif use_truth and fine_cache is not None:  # same anchor every fine stage: reuse
-                    context = fine_cache
+                    query_pos = None
                 else:
-                    tokens, pos, mask = self._nearest_fine_tokens(
-                        fine, fine_pos, fine_valid, fine_rgb, anchor, n_cam, num_fine, language
-                    )
-                    context = fine_cache = self._context(tokens, pos, mask, proprio, language)
-                query_pos = anchor[:, None]
-            module = 0 if cfg.weight_tying else s
-            ghost_feat, ghost_rot = self._encode_position(self.ghost_embed.expand(B, per_stage, C), ghost)
-            ghost_feat = self.ghost_attention[module](ghost_feat, ghost_rot, context)
-            if query_pos is None:
-                query_in, query_rot = query, None
-            else:
-                query_in, query_rot = self._encode_position(query, query_pos)
-            query = self.query_attention[module](query_in, query_rot, context)
-            scores = (ghost_feat @ query.transpose(1, 2))[..., 0]  # (B, N)
-            best = scores.argmax(dim=1)
-            selected = ghost[torch.arange(B, device=ghost.device), best]
-            stages.append(StageOutput(ghost, scores, selected, anchor))
-            last_ghost_feat = ghost_feat[torch.arange(B, device=ghost.device), best]
+                    anchor = clamp_to_box(target_position.float() if use_truth else stages[-1].selected, lower, upper)
+                    ghost = sample_in_ball(anchor, per_stage, cfg.ball_diameters[s - 1], generator)
+                    if cfg.fine_context == "global_coarse":
+                        context = coarse_context
+                    elif use_truth and fine_cache is not None:  # same anchor every fine stage: reuse
+                        context = fine_cache
+                    else:
+                        tokens, pos, mask = self._nearest_fine_tokens(
+                            fine, fine_pos, fine_valid, fine_rgb, anchor, n_cam, num_fine, language
+                        )
+                        context = fine_cache = self._context(tokens, pos, mask, proprio, language)
+                    query_pos = anchor[:, None]
+                module = 0 if cfg.weight_tying else s
+                ghost_feat, ghost_rot = self._encode_position(self.ghost_embed.expand(B, per_stage, C), ghost)
+                ghost_feat = self.ghost_attention[module](ghost_feat, ghost_rot, context)
+                if query_pos is None:
+                    query_in, query_rot = query, None
+                else:
+                    query_in, query_rot = self._encode_position(query, query_pos)
+                query = self.query_attention[module](query_in, query_rot, context)
+                scores = (ghost_feat @ query.transpose(1, 2))[..., 0]  # (B, N)
+                best = scores.argmax(dim=1)
+                selected = ghost[torch.arange(B, device=ghost.device), best]
+                stages.append(StageOutput(ghost, scores, selected, anchor))
+                last_ghost_feat = ghost_feat[torch.arange(B, device=ghost.device), best]
 
         head = self.action_head(query[:, 0])
         quat_pred = torch.nn.functional.normalize(head[:, :4], dim=-1)
