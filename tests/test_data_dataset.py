@@ -127,3 +127,25 @@ def test_augmented_samples_are_deterministic_under_a_seed(demo_file):
     assert not torch.equal(a[3]["target_position"], b[3]["target_position"])
     plain = KeyposeDataset(demo_file, CAMS)[3]
     assert not torch.equal(b[3]["xyz"], plain["xyz"])
+
+
+def test_in_memory_dataset_gives_the_same_samples_and_reads_each_frame_once(demo_file, monkeypatch):
+    from act3d.data.store import DemoView
+
+    on_disk = KeyposeDataset(demo_file, CAMS, AugmentConfig(scale_range=(0.8, 1.2)), seed=3)
+    in_ram = KeyposeDataset(demo_file, CAMS, AugmentConfig(scale_range=(0.8, 1.2)), seed=3, in_memory=True)
+    reads = []
+    original = DemoView.frame
+    monkeypatch.setattr(DemoView, "frame", lambda self, cam, j: reads.append((self.where, cam, j)) or original(
+        self, cam, j))
+    for epoch in range(2):  # the second epoch comes from RAM, with new augmentation draws
+        on_disk.set_epoch(epoch)
+        in_ram.set_epoch(epoch)
+        for i in range(len(in_ram)):
+            a, b = on_disk[i], in_ram[i]
+            assert a["instruction"] == b["instruction"]
+            assert all(torch.equal(a[k], b[k]) for k in ("rgb", "xyz", "valid", "target_position", "ee_quat"))
+    distinct = {(r[0], r[1], r[2]) for r in reads}
+    # the disk dataset reads every frame every epoch; the in-memory one each frame once
+    assert len(distinct) == len(in_ram) * len(CAMS)
+    assert len(reads) == 2 * len(on_disk) * len(CAMS) + len(distinct)

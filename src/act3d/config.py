@@ -46,6 +46,9 @@ class DataConfig:
     model.workspace_lower/upper; false = model.workspace_lower/upper as given (checked against the data).
     feature_cache: precompute the frozen backbone's maps once per stored frame (needs augment=false, a
     frozen backbone and keyposes_per_item=None); cache_dir defaults to <output_dir>/feature_cache.
+    in_memory: keep decoded frames (and feature-cache entries) in RAM after their first read: the same
+    samples without the per-step gzip HDF5 reads; about 0.46 MB + 0.9 MB per stored frame for 4 cameras at
+    128x128 (x4 at 256x256), per training process, so only for data that fits in memory.
     """
 
     paths: list[str] = field(default_factory=list)
@@ -62,6 +65,7 @@ class DataConfig:
     bounds_margin: float = 0.04
     feature_cache: bool = False
     cache_dir: str | None = None
+    in_memory: bool = False
     num_workers: int = 0
 
 

@@ -22,6 +22,7 @@ from torch import nn
 from act3d.data.dataset import KeyposeDataset
 from act3d.data.feature_cache import FeatureCacheStore, cache_key
 from act3d.model import Act3DConfig
+from act3d.progress import progress_bar
 
 STORE_DTYPE = torch.float16
 
@@ -38,13 +39,16 @@ class BackboneFeatureCache:
     """Backbone maps for the items of a :class:`KeyposeDataset` (one keypose per item).
 
     dataset: the (unaugmented) dataset; root: cache folder; config: the model config (backbone id).
+    in_memory: keep each entry in RAM (float16, as stored) after its first read: about 0.9 MB per stored
+    frame for EfficientNet-Lite0 with 4 cameras at 128x128.
     """
 
     def __init__(self, dataset: KeyposeDataset, root: str | os.PathLike, config: Act3DConfig,
-                 image_size: tuple[int, int]):
+                 image_size: tuple[int, int], in_memory: bool = False):
         if dataset.keyposes_per_item is not None or dataset.augment is not None:
             raise ValueError("BackboneFeatureCache: needs one keypose per item and no augmentation")
         self.dataset = dataset
+        self._entries: dict[tuple[int, str], dict[str, torch.Tensor]] | None = {} if in_memory else None
         ident = backbone_id(config)
         self.stores = [
             FeatureCacheStore(root, cache_key(r.path, ident, tuple(image_size), dataset.cameras))
@@ -83,10 +87,21 @@ class BackboneFeatureCache:
             count += self.stores[r].build(sorted(names), compute, progress=progress)
         return count
 
+    def preload(self, indices: Iterable[int], progress: bool = True) -> None:
+        """With ``in_memory``: read the entries of dataset items ``indices`` into RAM now."""
+        if self._entries is None:
+            raise ValueError("BackboneFeatureCache.preload: needs in_memory=True")
+        for index in progress_bar(list(indices), desc="loading feature cache", unit="entry", disable=not progress):
+            self.features(index)
+
     def features(self, index: int) -> list[torch.Tensor]:
         """The cached maps of dataset item ``index``: list of (n_cam, C_i, h_i, w_i) float32."""
         r, _, _, name = self._entry(index)
-        entry = self.stores[r].get(name)
+        entry = self._entries.get((r, name)) if self._entries is not None else None
         if entry is None:
-            raise KeyError(f"feature cache {self.stores[r].dir}: no entry {name!r} (call build first)")
+            entry = self.stores[r].get(name)
+            if entry is None:
+                raise KeyError(f"feature cache {self.stores[r].dir}: no entry {name!r} (call build first)")
+            if self._entries is not None:
+                self._entries[(r, name)] = entry
         return [entry[f"level{i}"].float() for i in range(len(entry))]

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
+from torch.profiler import record_function
 from tqdm import tqdm
 
 from act3d.checkpoint import (
@@ -58,7 +59,8 @@ from act3d.model import Act3D, Act3DInputs, Targets, act3d_loss, prediction_erro
 from act3d.model.losses import WITHIN_2CM
 
 # fields that may change between a run and its resumption (everything else must match the checkpoint)
-RESUMABLE_CHANGES = ("optim.steps", "log.", "checkpoint.", "output_dir", "data.num_workers", "data.cache_dir")
+RESUMABLE_CHANGES = ("optim.steps", "log.", "checkpoint.", "output_dir", "data.num_workers", "data.cache_dir",
+                     "data.in_memory")
 
 
 @dataclass
@@ -155,7 +157,7 @@ def prepare_data(config: TrainConfig) -> TrainData:
     if d.augment:
         center = tuple(float(v) for v in bounds.center) if d.max_yaw > 0 else None
         augment = AugmentConfig(scale_range=tuple(d.scale_range), max_yaw=d.max_yaw, yaw_center=center)
-    train = KeyposeDataset(d.paths, d.cameras, augment, d.keyposes_per_item, seed=config.seed)
+    train = KeyposeDataset(d.paths, d.cameras, augment, d.keyposes_per_item, config.seed, d.in_memory)
     offsets = np.cumsum([0] + [len(r) for r in train.readers])
     train_indices, val_indices, val = list(range(len(train))), [], None
     if d.val_fraction > 0:
@@ -165,9 +167,10 @@ def prepare_data(config: TrainConfig) -> TrainData:
         if not train_indices or not val_indices:
             raise ConfigError(f"data.val_fraction={d.val_fraction}: leaves {len(train_indices)} training and "
                               f"{len(val_indices)} validation samples from {offsets[-1]} demos")
-        val = train if augment is None else KeyposeDataset(d.paths, d.cameras, None, d.keyposes_per_item, config.seed)
+        val = train if augment is None else KeyposeDataset(d.paths, d.cameras, None, d.keyposes_per_item,
+                                                           config.seed, d.in_memory)
     elif d.val_paths:
-        val = KeyposeDataset(d.val_paths, d.cameras, None, d.keyposes_per_item, seed=config.seed)
+        val = KeyposeDataset(d.val_paths, d.cameras, None, d.keyposes_per_item, config.seed, d.in_memory)
         val_indices = list(range(len(val)))
     return TrainData(train, train_indices, val, val_indices, bounds)
 
@@ -461,24 +464,49 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
             dist.destroy_process_group()
 
 
-def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: _Dist) -> TrainResult:
-    out = Path(config.output_dir)
+@dataclass
+class Training:
+    """Everything one rank's loop needs: the model (and its DDP wrapper ``ddp``, or the model itself),
+    optimizer, first step, bf16 flag, (train, validation) feature caches and the batch loader."""
+
+    model: Act3D
+    ddp: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    start: int
+    bf16: bool
+    caches: tuple
+    loader: torch.utils.data.DataLoader
+
+
+def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: _Dist) -> Training:
+    """Model (seeded), optimizer (restored from ``ckpt``), feature caches (built) and the loader of steps
+    ``start`` .. ``optim.steps - 1``."""
     torch.manual_seed(config.seed)
     model = Act3D(config.model).to(d.device)
     optimizer = build_optimizer(model, config)
     start = load_checkpoint(ckpt, model, optimizer) if ckpt is not None else 0
-    bf16 = use_bf16(config.optim.bf16, d.device)
-
     caches = _build_caches(config, data, model, d)
+    if config.data.in_memory:
+        shared = data.val is data.train and d.main
+        data.train.preload(data.train_indices + (data.val_indices if shared else []), progress=d.main)
+        if data.val is not None and not shared and d.main:
+            data.val.preload(data.val_indices, progress=True)
     # buffers never change in training (frozen encoders stay in eval mode): no need to broadcast them
     ddp = model
     if d.world > 1:
         ids = [d.device.index] if d.device.type == "cuda" else None
         ddp = DistributedDataParallel(model, device_ids=ids, broadcast_buffers=False)
-    total, log_every = config.optim.steps, config.log.every
     batches = StepBatches(sampling_groups(data, config.data.sample_by), config.optim.batch_size, config.seed, start,
-                          total, d.rank, d.world)
+                          config.optim.steps, d.rank, d.world)
     loader = _loader(data.train, caches[0], batches, config.data.num_workers)
+    return Training(model, ddp, optimizer, start, use_bf16(config.optim.bf16, d.device), caches, loader)
+
+
+def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: _Dist) -> TrainResult:
+    out = Path(config.output_dir)
+    t = build_training(config, data, ckpt, d)
+    model, optimizer, start, bf16, caches = t.model, t.optimizer, t.start, t.bf16, t.caches
+    total, log_every = config.optim.steps, config.log.every
     generator = torch.Generator(device=d.device)
 
     writer = None
@@ -497,22 +525,9 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: _Dist) -> T
     count, seen, tick = 0, 0, time.perf_counter()
     bar = tqdm(total=total, initial=start, unit="step", desc="train", disable=None if d.main else True)
     model.train()
-    for step, batch in zip(range(start, total), loader, strict=True):
+    for step, batch in zip(range(start, total), t.loader, strict=True):
         lr = learning_rate(step, config)
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        inputs, targets, features = batch_to_model(model, batch, d.device)
-        generator.manual_seed(_seed(config.seed, d.rank, step))
-        with torch.autocast(d.device.type, dtype=torch.bfloat16, enabled=bf16):
-            output = ddp(inputs, target_position=targets.position, generator=generator, backbone_features=features)
-        terms = act3d_loss(output, targets, config.model)
-        optimizer.zero_grad(set_to_none=True)
-        terms["total"].backward()
-        if config.optim.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(model.trainable_parameters(), config.optim.grad_clip)
-        optimizer.step()
-
-        terms = {k: v.detach() for k, v in terms.items()}
+        terms, output, targets = train_step(model, t.ddp, optimizer, batch, step, config, generator, d, bf16)
         loss = float(terms["total"])
         if not math.isfinite(loss):
             raise FloatingPointError(f"step {step}: loss is {loss} ({ {k: float(v) for k, v in terms.items()} })")
@@ -554,17 +569,41 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: _Dist) -> T
     return result
 
 
+def train_step(model: Act3D, ddp: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict, step: int,
+               config: TrainConfig, generator: torch.Generator, d: _Dist, bf16: bool):
+    """One optimizer step on a collated batch: -> (detached loss terms, model output, targets).
+    ``ddp`` is ``model`` or its DistributedDataParallel wrapper. Phases are labelled for
+    ``torch.profiler`` (``benchmarks/bench_train.py``): to_model, forward, loss, backward, optimizer."""
+    for group in optimizer.param_groups:
+        group["lr"] = learning_rate(step, config)
+    with record_function("to_model"):
+        inputs, targets, features = batch_to_model(model, batch, d.device)
+    generator.manual_seed(_seed(config.seed, d.rank, step))
+    with record_function("forward"), torch.autocast(d.device.type, dtype=torch.bfloat16, enabled=bf16):
+        output = ddp(inputs, target_position=targets.position, generator=generator, backbone_features=features)
+    with record_function("loss"):
+        terms = act3d_loss(output, targets, config.model)
+    with record_function("backward"):
+        optimizer.zero_grad(set_to_none=True)
+        terms["total"].backward()
+    with record_function("optimizer"):
+        if config.optim.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.trainable_parameters(), config.optim.grad_clip)
+        optimizer.step()
+    return {k: v.detach() for k, v in terms.items()}, output, targets
+
+
 def _build_caches(config: TrainConfig, data: TrainData, model: Act3D, d: _Dist):
     """(train cache, validation cache), both None unless ``data.feature_cache``; rank 0 computes."""
     if not config.data.feature_cache:
         return None, None
     root = Path(config.data.cache_dir or Path(config.output_dir) / "feature_cache")
-    train_cache = BackboneFeatureCache(data.train, root, config.model, config.data.image_size)
+    train_cache = BackboneFeatureCache(data.train, root, config.model, config.data.image_size, config.data.in_memory)
     val_cache = None
     if data.val is data.train:
         val_cache = train_cache
     elif data.val is not None:
-        val_cache = BackboneFeatureCache(data.val, root, config.model, config.data.image_size)
+        val_cache = BackboneFeatureCache(data.val, root, config.model, config.data.image_size, config.data.in_memory)
     if d.main:
         everything = data.train_indices + (data.val_indices if val_cache is train_cache else [])
         train_cache.build(model.backbone, everything, d.device, progress=True)
@@ -572,6 +611,11 @@ def _build_caches(config: TrainConfig, data: TrainData, model: Act3D, d: _Dist):
             val_cache.build(model.backbone, data.val_indices, d.device, progress=True)
     if d.world > 1:
         dist.barrier()
+    if config.data.in_memory:  # every rank holds its own copy: each draws from every item over an epoch
+        shared = val_cache is train_cache and d.main
+        train_cache.preload(data.train_indices + (data.val_indices if shared else []), progress=d.main)
+        if val_cache is not None and not shared and d.main:
+            val_cache.preload(data.val_indices, progress=True)
     return train_cache, val_cache
 
 

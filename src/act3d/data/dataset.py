@@ -27,6 +27,7 @@ from act3d import geometry
 from act3d.data.augment import AugmentConfig, augment_sample
 from act3d.data.schema import DataError
 from act3d.data.store import DemoReader
+from act3d.types import CameraObservation
 
 TENSOR_KEYS = (
     "rgb",
@@ -67,6 +68,9 @@ class KeyposeDataset(torch.utils.data.Dataset):
             episode per item (the window start is random).
         seed: with :meth:`set_epoch`, makes every draw (instruction choice, augmentation, window)
             a function of (seed, epoch, index): deterministic, independent of worker count.
+        in_memory: keep every decoded camera frame (uint8 RGB, float32 depth, K, T) in RAM after its
+            first read, so later epochs skip the gzip HDF5 reads: 7 bytes x H x W per camera and stored
+            frame (0.46 MB for 4 cameras at 128x128). The samples are the same.
     """
 
     def __init__(
@@ -76,6 +80,7 @@ class KeyposeDataset(torch.utils.data.Dataset):
         augment: AugmentConfig | None = None,
         keyposes_per_item: int | None = None,
         seed: int = 0,
+        in_memory: bool = False,
     ):
         paths = [paths] if isinstance(paths, str | os.PathLike) else list(paths)
         if not paths:
@@ -89,6 +94,7 @@ class KeyposeDataset(torch.utils.data.Dataset):
         self.keyposes_per_item = keyposes_per_item
         self.seed = seed
         self.epoch = 0
+        self._frames: dict[tuple[int, int, int, str], CameraObservation] | None = {} if in_memory else None
         self.readers = [DemoReader(p) for p in paths]
         self.episodes = [ep for r in range(len(self.readers)) for ep in self._index(r)]
         if not self.episodes:
@@ -132,6 +138,23 @@ class KeyposeDataset(torch.utils.data.Dataset):
             )
         return episodes
 
+    def preload(self, indices: Sequence[int] | None = None, progress: bool = True) -> None:
+        """With ``in_memory``: read the stored frames of items ``indices`` (default all) into RAM now,
+        so that no training step waits for the disk."""
+        if self._frames is None:
+            raise DataError("KeyposeDataset.preload: needs in_memory=True")
+        from act3d.progress import progress_bar
+
+        keys = {}
+        for index in range(len(self)) if indices is None else indices:
+            e, k = self.items[index]
+            ks = range(len(self.episodes[e].keyposes)) if k is None else [k]
+            for kk in ks:
+                keys[(e, int(self.episodes[e].obs_frames[kk]))] = None
+        for e, j in progress_bar(list(keys), desc="loading frames", unit="frame", disable=not progress):
+            for cam in self.cameras:
+                self._frame(self.episodes[e], j, cam)
+
     def set_epoch(self, epoch: int) -> None:
         """Change the random draws for a new epoch (call before each epoch, as with DistributedSampler)."""
         self.epoch = int(epoch)
@@ -154,16 +177,24 @@ class KeyposeDataset(torch.utils.data.Dataset):
         samples = [self._sample(ep, k, gen) for k in range(start, start + n)]
         return _merge(samples, torch.stack)
 
+    def _frame(self, ep: _Episode, j: int, cam: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Stored frame ``j`` of one camera: rgb (3, H, W) uint8, xyz (3, H, W) float32 m, valid (H, W) bool.
+        With ``in_memory`` the stored arrays come from RAM after the first read (the lifting is redone)."""
+        key = (ep.reader, ep.demo, j, cam)
+        obs = self._frames.get(key) if self._frames is not None else None
+        if obs is None:
+            obs = self.readers[ep.reader][ep.demo].frame(cam, j)
+            if self._frames is not None:
+                self._frames[key] = obs
+        p, m = geometry.lift_depth(obs.depth, obs.intrinsics, obs.extrinsics)
+        rgb = torch.from_numpy(np.ascontiguousarray(obs.rgb)).permute(2, 0, 1)
+        return rgb, torch.from_numpy(p).permute(2, 0, 1), torch.from_numpy(m)
+
     def _sample(self, ep: _Episode, k: int, gen: torch.Generator) -> dict:
-        view = self.readers[ep.reader][ep.demo]
         j = int(ep.obs_frames[k])
-        rgb, xyz, valid = [], [], []
-        for cam in self.cameras:
-            obs = view.frame(cam, j)
-            p, m = geometry.lift_depth(obs.depth, obs.intrinsics, obs.extrinsics)
-            rgb.append(torch.from_numpy(np.ascontiguousarray(obs.rgb)).permute(2, 0, 1).float() / 255.0)
-            xyz.append(torch.from_numpy(p).permute(2, 0, 1))
-            valid.append(torch.from_numpy(m))
+        frames = [self._frame(ep, j, cam) for cam in self.cameras]
+        rgb = [f[0].float() / 255.0 for f in frames]
+        xyz, valid = [f[1] for f in frames], [f[2] for f in frames]
         obs_step = 0 if k == 0 else int(ep.keyposes[k - 1])
         tgt = int(ep.keyposes[k])
         s = ep.steps
