@@ -1,4 +1,5 @@
-"""DDP: two CPU processes (torchrun, gloo) see different data shards and keep identical replicas."""
+"""DDP: two CPU processes (torchrun, gloo) see different data shards and keep identical replicas;
+``act3d train --procs 2`` (:func:`train_in_processes`) trains the same way."""
 
 import os
 import subprocess
@@ -6,8 +7,10 @@ import sys
 from pathlib import Path
 
 import torch
-from fixtures_train import write_demos
+from fixtures_train import tiny_config, write_demos
 from safetensors.torch import load_file
+
+from act3d.local_processes import train_in_processes
 
 TESTS = Path(__file__).resolve().parent
 
@@ -44,3 +47,12 @@ def test_two_processes_keep_identical_replicas(tmp_path):
     # rank 0 wrote the checkpoint, which holds those same weights
     saved = load_file(out / "checkpoints" / "000003" / "pretrained_model" / "model.safetensors")
     assert saved and all(torch.equal(v, r1["weights"][k]) for k, v in saved.items())
+
+    # the in-Python launcher (act3d train --procs 2) runs the same two-process training: same weights
+    config = tiny_config(data, tmp_path / "procs", "optim.steps=3", "checkpoint.every=3", "data.augment=true")
+    result = train_in_processes(config, 2)
+    assert result.step == 3 and result.model is None and len(result.losses) == 3
+    assert result.losses == r0["losses"]  # rank 0's result comes back
+    launched = load_file(result.checkpoint / "pretrained_model" / "model.safetensors")
+    assert launched.keys() == saved.keys()
+    assert all(torch.allclose(launched[k], saved[k], atol=1e-6) for k in saved)

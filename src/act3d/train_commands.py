@@ -2,6 +2,7 @@
 
     act3d train --config cpu-quickstart --set data.paths=demos.hdf5 --out runs/quick
     act3d train --resume --out runs/quick                 # continue from runs/quick/checkpoints/last
+    act3d train --procs 2 --config cpu-quickstart --set optim.batch_size=4 ...   # 2 DDP processes here
     torchrun --nproc_per_node 4 -m act3d.cli train --config paper-multi-task --set data.paths=...
 """
 
@@ -20,12 +21,15 @@ def register(subparsers) -> None:
                              "(values are JSON, else strings)")
     parser.add_argument("--out", help="output folder (config output_dir): checkpoints/, logs/, feature_cache/")
     parser.add_argument("--resume", action="store_true", help="continue from <out>/checkpoints/last exactly")
+    parser.add_argument("--procs", type=int, default=1,
+                        help="data-parallel processes on this machine (DDP; optim.batch_size is per process)")
     parser.set_defaults(func=_train)
 
 
 def _train(args: argparse.Namespace) -> int:
     from act3d.config import load_train_config
-    from act3d.train import resume_config, train
+    from act3d.local_processes import train_in_processes
+    from act3d.train import resume_config
 
     if args.config is None:
         if not args.resume:
@@ -37,5 +41,5 @@ def _train(args: argparse.Namespace) -> int:
         config = load_train_config(args.config, args.overrides)
         if args.out:
             config.output_dir = args.out
-    train(config, resume=args.resume)
+    train_in_processes(config, args.procs, resume=args.resume)
     return 0
