@@ -1,0 +1,150 @@
+"""Training-loop throughput on recorded demos: samples/s per variant and a per-phase breakdown, as JSON.
+
+    git worktree add /tmp/act3d-before <older commit>          # optional: the code to compare against
+    python benchmarks/bench_train.py --data demos.hdf5 --before /tmp/act3d-before [--rounds 2] [--steps 60]
+
+Samples/s are measured on the real command, ``act3d train --config cpu-quickstart`` (batch 8) with each
+variant's overrides, for ``--steps`` steps in a fresh process: the rate ``act3d train`` logs every 10
+steps, the first 10 (warm-up) left out, median over the rest. ``before`` runs the same command from the
+``--before`` checkout (its ``src/``), so the old and the new loop are timed in the same run; variants
+alternate round by round so machine drift hits them alike. Validation is off and the feature cache is
+built once, before any timing, in ``--cache-dir`` (both checkouts share its format).
+
+``--profile-steps N`` adds a phase breakdown of the current code (``build_training`` + ``train_step``
+under ``torch.profiler``, in seconds per step): data (waiting for the loader), to_model, forward, loss,
+backward, optimizer, and inside forward: fpn, lifting, language, stage0..2. Profiled times include the
+profiler's own overhead; the samples/s above do not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+
+# name -> (checkout: "before" | "current", --set overrides over cpu-quickstart, processes)
+VARIANTS: dict[str, tuple[str, list[str], int]] = {
+    "before": ("before", [], 1),
+    "current_from_disk": ("current", ["data.in_memory=false"], 1),
+    "current": ("current", [], 1),
+    "current_2procs": ("current", ["optim.batch_size=4"], 2),  # 2 x 4 = the same global batch of 8
+    "current_batch16": ("current", ["optim.batch_size=16"], 1),
+    "current_bf16": ("current", ["optim.bf16=on"], 1),
+    "current_2procs_bf16": ("current", ["optim.batch_size=4", "optim.bf16=on"], 2),
+}
+PHASES = ("data", "to_model", "forward", "loss", "backward", "optimizer",
+          "fpn", "lifting", "language", "stage0", "stage1", "stage2")
+RATE = re.compile(r"^step (\d+)/\d+: loss [-\d.e+naif]+, ([\d.]+) samples/s")
+
+
+def _train_args(args, overrides: list[str], steps: int, out: str) -> list[str]:
+    sets = [f"data.paths={args.data}", f"data.cache_dir={args.cache_dir}", f"optim.steps={steps}",
+            "data.val_fraction=0", "log.every=10", f"log.val_every={steps}", f"checkpoint.every={steps}", *overrides]
+    return ["-m", "act3d.cli", "train", "--config", "cpu-quickstart", "--out", out, "--set", *sets]
+
+
+def time_variant(name: str, args, steps: int) -> dict:
+    """Run ``act3d train`` for ``steps`` steps as the variant says; samples/s from its log lines."""
+    checkout, overrides, procs = VARIANTS[name]
+    env = dict(os.environ)
+    if checkout == "before":
+        if not args.before:
+            raise SystemExit(f"variant {name}: needs --before PATH (a checkout of the code to compare against)")
+        env["PYTHONPATH"] = os.path.join(os.path.abspath(args.before), "src")
+    with tempfile.TemporaryDirectory(prefix="bench_train_") as out:
+        cmd = [sys.executable, *_train_args(args, overrides, steps, os.path.join(out, "run"))]
+        if procs > 1:
+            cmd += ["--procs", str(procs)]
+        run = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=args.cwd)
+    if run.returncode != 0:
+        raise RuntimeError(f"variant {name} failed:\n{run.stderr[-3000:]}")
+    rates = [(int(m[1]), float(m[2])) for m in map(RATE.match, run.stdout.splitlines()) if m]
+    timed = [r for s, r in rates if s > 10]
+    if not timed:
+        raise RuntimeError(f"variant {name}: no samples/s line after step 10 in\n{run.stdout[-2000:]}")
+    return {"samples_per_s": statistics.median(timed), "rates": timed}
+
+
+def profile_phases(args) -> dict:
+    """Seconds per step of each labelled phase of the current code (in this process)."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    from act3d.config import load_train_config
+    from act3d.train import _setup, build_training, prepare_data, train_step
+
+    warmup, n = 5, args.profile_steps
+    config = load_train_config("cpu-quickstart", [
+        f"data.paths={args.data}", f"data.cache_dir={args.cache_dir}", f"optim.steps={warmup + n}"])
+    config.output_dir = tempfile.mkdtemp(prefix="bench_train_profile_")
+    data = prepare_data(config)
+    d = _setup(config)
+    t = build_training(config, data, None, d)
+    t.model.train()
+    generator, batches = torch.Generator(), iter(t.loader)
+
+    def steps(first: int, count: int) -> None:
+        for step in range(first, first + count):
+            with record_function("data"):
+                batch = next(batches)
+            train_step(t.model, t.ddp, t.optimizer, batch, step, config, generator, d, t.bf16)
+
+    steps(0, warmup)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        steps(warmup, n)
+    by_name = {e.key: e.cpu_time_total for e in prof.key_averages()}
+    phases = {p: round(by_name.get(p, 0.0) / 1e6 / n, 4) for p in PHASES}
+    top = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)[:15]
+    return {"steps": n, "threads": torch.get_num_threads(), "phases_s_per_step": phases,
+            "top_ops_self_s_per_step": {e.key: round(e.self_cpu_time_total / 1e6 / n, 4) for e in top}}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", required=True, help="demo file(s), comma-separated")
+    p.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, of {', '.join(VARIANTS)}")
+    p.add_argument("--before", help="checkout of the code to compare against (for the 'before' variant)")
+    p.add_argument("--steps", type=int, default=60, help="training steps per timed run (the first 10 are warm-up)")
+    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--profile-steps", type=int, default=0, help="add a profiled phase breakdown over N steps")
+    p.add_argument("--cache-dir", default=os.path.join(tempfile.gettempdir(), "act3d_bench_train_cache"))
+    args = p.parse_args()
+    args.cwd = os.getcwd()
+    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        p.error(f"--variants: unknown {unknown} (known: {', '.join(VARIANTS)})")
+    if args.steps < 20:
+        p.error("--steps: at least 20 (10 warm-up steps, then at least one logged rate)")
+    # build the feature cache once (a 2-step run), so no timed run pays for it
+    subprocess.run([sys.executable, *_train_args(args, [], 2, tempfile.mkdtemp(prefix="bench_train_cache_"))],
+                   check=True, capture_output=True, cwd=args.cwd)
+    runs: dict[str, list[dict]] = {v: [] for v in names}
+    for r in range(args.rounds):
+        for v in names:
+            runs[v].append(time_variant(v, args, args.steps))
+            print(f"round {r + 1} {v}: {runs[v][-1]['samples_per_s']:.1f} samples/s", file=sys.stderr, flush=True)
+    report: dict = {"data": args.data, "config": "cpu-quickstart", "batch_size": 8, "steps": args.steps,
+                    "rounds": args.rounds, "cpu_count": os.cpu_count(), "variants": {}}
+    for v in names:
+        checkout, overrides, procs = VARIANTS[v]
+        rates = [r["samples_per_s"] for r in runs[v]]
+        report["variants"][v] = {"checkout": checkout, "overrides": overrides, "processes": procs,
+                                 "samples_per_s": round(statistics.median(rates), 2),
+                                 "samples_per_s_rounds": [round(x, 2) for x in rates]}
+    base = names[0]
+    for v in names:
+        report["variants"][v][f"ratio_to_{base}"] = round(
+            report["variants"][v]["samples_per_s"] / report["variants"][base]["samples_per_s"], 2)
+    if args.profile_steps:
+        report["profile_current"] = profile_phases(args)
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()
