@@ -1,0 +1,211 @@
+"""Why a failed evaluation episode failed: one category per episode, from the policy's keyposes and
+the task's scripted expert keyposes for the same episode (tasks are deterministic under a seed).
+
+Rules (metres, radians):
+
+- The expert's keyposes ``E`` and the positions of the task's objects of interest (the centres of
+  each object's geoms, :data:`RULES`) are taken right after reset.
+- A policy keypose *matches* ``E[j]`` when its position is within the task's ``position_tol``, its
+  rotation within ``rotation_tol`` (modulo the task's symmetry about the gripper axis; not compared
+  where the task ignores rotation), and its gripper state is the same (``ignore_collisions`` is not
+  compared). Walking through the executed policy keyposes with a pointer ``k`` (start 0): a keypose that
+  matches some ``E[j]``, ``j >= k`` (the first such ``j``; expert keyposes may be skipped), and was
+  executed without error moves ``k`` to ``j + 1``.
+- The *decisive* keypose is the first one issued after the last move of ``k`` that is not a repeat of
+  ``E[k - 1]`` (if every such keypose repeats it, the first of them); it is judged against ``E[k]``,
+  in this order: ``invalid_keypose`` (not a finite position / unit quaternion); ``wrong_object`` (more
+  than ``position_tol`` off, ``E[k]`` lies within :data:`OBJECT_RADIUS` of an object and the predicted
+  position lies within it of a different nearest object); ``position`` (more than ``position_tol``
+  off); ``rotation``; ``gripper_timing`` (open/closed differs); otherwise the keypose matched and its
+  execution failed: the executor's reason (``ik_failed``, ``goal_in_collision``, ``no_path``,
+  ``tracking_error``). A deviating keypose is categorised by its deviation even when the planner then
+  failed on it.
+- No decisive keypose (every expert keypose was matched, or the episode ended right after the last
+  match): ``out_of_keyposes``.
+
+Model-free: the simulator never imports :mod:`act3d.model`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from act3d.geometry import is_unit_quat, quat_angle, quat_from_axis_angle, quat_multiply, quat_to_matrix
+from act3d.types import Keypose
+
+#: Deviations (the policy's fault), then execution failures of matching keyposes, then no error found.
+CATEGORIES = (
+    "wrong_object", "position", "rotation", "gripper_timing",
+    "ik_failed", "goal_in_collision", "no_path", "tracking_error", "invalid_keypose",
+    "out_of_keyposes",
+)
+
+#: An expert keypose farther than this (metres) from every object's geom centres targets no object.
+OBJECT_RADIUS = 0.15
+#: Default rotation tolerance, radians.
+ROTATION_TOL = np.deg2rad(15.0)
+
+
+@dataclass(frozen=True)
+class TaskRules:
+    """objects: bodies of the task's objects of interest (each with the geoms of its subtree).
+    position_tol: metres. symmetry: rotation about the gripper's z axis (radians) that leaves the
+    task unchanged (pi: the gripper's own; pi/2: square blocks); 0 = any rotation about that axis
+    (only the approach direction is compared); None = rotation is not compared."""
+
+    objects: tuple[str, ...]
+    position_tol: float
+    symmetry: float | None = np.pi
+    rotation_tol: float = ROTATION_TOL
+
+
+RULES: dict[str, TaskRules] = {
+    # success needs the grip site within 3 cm of the ball; any orientation
+    "reach_target": TaskRules(("target0", "target1", "target2"), 0.03, None),
+    # a 1.8 cm-radius cap pressed by the closed fingers: any yaw
+    "push_button": TaskRules(("button0", "button1", "button2"), 0.015, 0.0),
+    # 4 cm blocks between fingers opening 8 cm
+    "pick_and_lift": TaskRules(("block0", "block1", "block2"), 0.015, np.pi / 2),
+    "slide_block_to_target": TaskRules(("block", "target0", "target1"), 0.02),
+    "put_block_in_container": TaskRules(("block0", "block1", "container0", "container1"), 0.02, np.pi / 2),
+    # success needs 2 cm of alignment
+    "stack_blocks": TaskRules(("block0", "block1", "block2", "block3"), 0.01, np.pi / 2),
+    "open_drawer": TaskRules(("drawer0", "drawer1", "drawer2"), 0.015),
+    # 6-8 mm of clearance around the peg
+    "put_nut_on_peg": TaskRules(("nut0", "nut1", "peg0", "peg1"), 0.006),
+}
+
+
+#: One line per category, for reports.
+DEFINITIONS = {
+    "wrong_object": "the decisive keypose went to a different object than the expert's keypose (the nearest "
+                    f"object of interest within {100 * OBJECT_RADIUS:.0f} cm of each position differs)",
+    "position": "the decisive keypose's position was off the expert's by more than the task's tolerance ("
+                + ", ".join(f"{t} {100 * r.position_tol:.1f} cm" for t, r in RULES.items()) + ")",
+    "rotation": f"position within tolerance, rotation off by more than {np.rad2deg(ROTATION_TOL):.0f} degrees "
+                "(modulo the task's symmetry about the gripper axis)",
+    "gripper_timing": "position and rotation within tolerance, gripper open/closed differs from the expert's",
+    "ik_failed": "the keypose matched the expert's but inverse kinematics found no solution",
+    "goal_in_collision": "the keypose matched the expert's but every IK solution collides",
+    "no_path": "the keypose matched the expert's but no collision-free path was found",
+    "tracking_error": "the keypose matched the expert's but the arm did not reach it (blocked)",
+    "invalid_keypose": "the decisive keypose had a non-finite position or a non-unit quaternion",
+    "out_of_keyposes": "no detectable error: every expert keypose was matched, or the episode ended right after "
+                       "the last match (keypose budget or early stop)",
+}
+
+
+def rules_for(task: str) -> TaskRules:
+    if task not in RULES:
+        raise ValueError(f"task {task!r}: no failure rules (known: {', '.join(sorted(RULES))})")
+    return RULES[task]
+
+
+def object_points(task: str, scene) -> dict[str, np.ndarray]:
+    """Object name -> (n, 3) world positions (metres) of the centres of its subtree's geoms, now."""
+    m, d = scene.model, scene.data
+    out = {}
+    for name in rules_for(task).objects:
+        root = scene.body_id(name)
+        geoms = []
+        for g in range(m.ngeom):
+            b = int(m.geom_bodyid[g])
+            while b not in (root, 0):
+                b = int(m.body_parentid[b])
+            if b == root:
+                geoms.append(d.geom_xpos[g].copy())
+        out[name] = np.array(geoms).reshape(-1, 3)
+    return out
+
+
+def nearest_object(objects: dict[str, np.ndarray], position: np.ndarray) -> str | None:
+    """The object whose nearest geom centre is closest to ``position`` (3,), if within OBJECT_RADIUS."""
+    best, dist = None, OBJECT_RADIUS
+    for name, pts in objects.items():
+        dd = float(np.min(np.linalg.norm(pts - position, axis=1))) if len(pts) else np.inf
+        if dd <= dist:
+            best, dist = name, dd
+    return best
+
+
+def _valid(k: Keypose) -> bool:
+    p, q = np.asarray(k.position, dtype=float).reshape(-1), np.asarray(k.quat, dtype=float).reshape(-1)
+    return p.shape == (3,) and q.shape == (4,) and bool(np.all(np.isfinite(p))) and is_unit_quat(q, 0.05)
+
+
+def rotation_error(rules: TaskRules, predicted: np.ndarray, expected: np.ndarray) -> float:
+    """Radians between two xyzw quaternions under the task's symmetry (0 when not compared)."""
+    if rules.symmetry is None:
+        return 0.0
+    if rules.symmetry == 0.0:
+        za, zb = quat_to_matrix(predicted)[:, 2], quat_to_matrix(expected)[:, 2]
+        return float(np.arccos(np.clip(np.dot(za, zb), -1.0, 1.0)))
+    n = max(1, round(2 * np.pi / rules.symmetry))
+    z = np.array([0.0, 0.0, 1.0])
+    return float(min(quat_angle(predicted, quat_multiply(expected, quat_from_axis_angle(z, i * rules.symmetry)))
+                     for i in range(n)))
+
+
+def compare(rules: TaskRules, predicted: Keypose, expected: Keypose) -> tuple[float, float, bool]:
+    """(position error m, rotation error rad, same gripper) of a valid keypose against the expert's."""
+    pos = float(np.linalg.norm(np.asarray(predicted.position, float) - np.asarray(expected.position, float)))
+    return pos, rotation_error(rules, predicted.quat, expected.quat), bool(predicted.gripper_open) == bool(
+        expected.gripper_open)
+
+
+def _matches(rules: TaskRules, predicted: Keypose, expected: Keypose) -> bool:
+    pos, rot, grip = compare(rules, predicted, expected)
+    return pos <= rules.position_tol and rot <= rules.rotation_tol and grip
+
+
+def categorise(
+    task: str, expert: Sequence[Keypose], objects: dict[str, np.ndarray], keyposes: Sequence[Keypose],
+    reasons: Sequence[str | None],
+) -> dict:
+    """The category of a failed episode (rules in the module docstring).
+
+    expert: the expert's keyposes for the episode. objects: :func:`object_points` at reset.
+    keyposes: the executed policy keyposes, in order; reasons: each one's execution failure (None = ok).
+    Returns ``{"category", "keypose" (index into keyposes, or None), "expert_keypose" (k),
+    "position_error" (m), "rotation_error" (degrees)}``; errors are None where not measured.
+    """
+    if len(keyposes) != len(reasons):
+        raise ValueError(f"reasons: {len(reasons)} for {len(keyposes)} keyposes")
+    if not expert:
+        raise ValueError("expert: no keyposes")
+    rules = rules_for(task)
+    k, last_move = 0, -1
+    for i, (kp, reason) in enumerate(zip(keyposes, reasons, strict=True)):
+        if reason is not None or k >= len(expert) or not _valid(kp):
+            continue
+        j = next((j for j in range(k, len(expert)) if _matches(rules, kp, expert[j])), None)
+        if j is not None:
+            k, last_move = j + 1, i
+    out = {"category": "out_of_keyposes", "keypose": None, "expert_keypose": min(k, len(expert) - 1),
+           "position_error": None, "rotation_error": None}
+    later = list(range(last_move + 1, len(keyposes)))
+    if k >= len(expert) or not later:
+        return out
+    fresh = [i for i in later if not (k > 0 and _valid(keyposes[i]) and _matches(rules, keyposes[i], expert[k - 1]))]
+    i = (fresh or later)[0]
+    kp, e = keyposes[i], expert[k]
+    out["keypose"] = i
+    if not _valid(kp):
+        out["category"] = "invalid_keypose"
+        return out
+    pos, rot, grip = compare(rules, kp, e)
+    out["position_error"], out["rotation_error"] = pos, float(np.rad2deg(rot))
+    if pos > rules.position_tol:
+        target = nearest_object(objects, np.asarray(e.position, float))
+        went = nearest_object(objects, np.asarray(kp.position, float))
+        out["category"] = "wrong_object" if target is not None and went is not None and went != target else "position"
+    elif rot > rules.rotation_tol:
+        out["category"] = "rotation"
+    elif not grip:
+        out["category"] = "gripper_timing"
+    else:
+        out["category"] = reasons[i] or "out_of_keyposes"
+    return out
