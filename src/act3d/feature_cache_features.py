@@ -95,7 +95,8 @@ class BackboneFeatureCache:
             self.features(index)
 
     def features(self, index: int) -> list[torch.Tensor]:
-        """The cached maps of dataset item ``index``: list of (n_cam, C_i, h_i, w_i) float32."""
+        """The cached maps of dataset item ``index``: list of (n_cam, C_i, h_i, w_i), float16 as stored
+        (callers convert once per batch, see ``act3d.train.batch_to_model``; callers must not modify them)."""
         r, _, _, name = self._entry(index)
         entry = self._entries.get((r, name)) if self._entries is not None else None
         if entry is None:
@@ -104,4 +105,4 @@ class BackboneFeatureCache:
                 raise KeyError(f"feature cache {self.stores[r].dir}: no entry {name!r} (call build first)")
             if self._entries is not None:
                 self._entries[(r, name)] = entry
-        return [entry[f"level{i}"].float() for i in range(len(entry))]
+        return [entry[f"level{i}"] for i in range(len(entry))]

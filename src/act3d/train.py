@@ -278,8 +278,9 @@ def batch_to_model(model: Act3D, batch: dict, device: torch.device):
                                                       "target_ignore_collisions")))
     features = batch.get("backbone_features")
     if features is not None:
-        # channels_last like the backbone's own outputs (the fine-token gather is far faster so)
-        features = [f.flatten(0, 1).to(device).contiguous(memory_format=torch.channels_last) for f in features]
+        # float32 and channels_last like the backbone's own outputs (the fine-token gather is far faster so),
+        # in one copy per level
+        features = [f.flatten(0, 1).to(device, torch.float32, memory_format=torch.channels_last) for f in features]
     return inputs, targets, features
 
 
