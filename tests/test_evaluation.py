@@ -1,14 +1,17 @@
-"""Evaluation report pieces: run summaries, table, chart."""
+"""Evaluation report pieces: run summaries, tables (success, failure categories), chart."""
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from act3d.evaluation import bar_chart, markdown_table, summarize_runs
+from act3d.evaluation import bar_chart, category_definitions, failure_table, markdown_table, summarize_runs
+from act3d.sim.failures import CATEGORIES
 
 
-def run(rates: dict) -> dict:
-    tasks = {t: {"success_rate": r, "episodes": 4, "planner_failures": 1, "policy_failures": 0}
+def run(rates: dict, categories: dict | None = None) -> dict:
+    tasks = {t: {"success_rate": r, "episodes": 4, "planner_failures": 1, "policy_failures": 0,
+                 "failure_categories": {c: (categories or {}).get(t, {}).get(c, 0) for c in CATEGORIES},
+                 "stopped_early": 1, "seconds_per_episode": 2.0}
              for t, r in rates.items()}
     return {"tasks": tasks, "mean_success_rate": sum(rates.values()) / len(rates)}
 
@@ -29,3 +32,15 @@ def test_bar_chart_draws_bars(tmp_path):
     img = np.asarray(Image.open(tmp_path / "c.png").convert("RGB"))
     blue = int(np.all(img == (70, 120, 200), axis=-1).sum())
     assert blue > 36 * 200  # task a's full-height bar; task b has none
+
+
+def test_failure_categories_are_summed_over_runs_and_tabled():
+    s = summarize_runs([run({"a": 0.5, "b": 1.0}, {"a": {"wrong_object": 1, "no_path": 1}}),
+                        run({"a": 0.75, "b": 1.0}, {"a": {"wrong_object": 1}})])
+    assert s["tasks"]["a"]["failure_categories"]["wrong_object"] == 2 and s["tasks"]["a"]["stopped_early"] == 2
+    table = failure_table(s)
+    assert table.splitlines()[0] == "| task | failed | wrong_object | no_path |"
+    assert "| a | 3 | 2 | 1 |" in table and "| b | 0 | 0 | 0 |" in table
+    assert "| **all** | **3** | **2** | **1** |" in table
+    assert failure_table(summarize_runs([run({"a": 1.0})])) == "No failed episodes.\n"
+    assert all(f"`{c}`" in category_definitions() for c in CATEGORIES)

@@ -32,5 +32,6 @@ def test_demos_train_resume_evaluate(tmp_path):
     assert report["summary"]["tasks"]["reach_target"]["episodes_per_run"] == 1
     saved = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert saved["results"][0]["episodes"][0]["keyposes"] <= 2
-    assert (tmp_path / "eval" / "report.md").read_text().count("reach_target") == 1
+    success_table, failures = (tmp_path / "eval" / "report.md").read_text().split("## Failure categories")
+    assert success_table.count("reach_target") == 1 and "`out_of_keyposes`" in failures
     assert (tmp_path / "eval" / "success.png").stat().st_size > 0

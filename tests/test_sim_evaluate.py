@@ -1,5 +1,6 @@
 """Evaluation: the expert evaluated as a policy succeeds; planner failures are told apart from
-policy failures; the CLI lists tasks and runs an evaluation."""
+policy failures; failed episodes get a category; a repeated keypose that changed nothing ends the
+episode; the CLI lists tasks and runs an evaluation."""
 
 import json
 
@@ -29,19 +30,42 @@ def test_expert_as_a_policy_succeeds():
     for t in ("reach_target", "push_button"):
         r = res["tasks"][t]
         assert r["success_rate"] == 1.0 and r["planner_failures"] == 0 and r["policy_failures"] == 0
-        assert set(r["variations"]) == {0, 1}
+        assert set(r["variations"]) == {0, 1} and sum(r["failure_categories"].values()) == 0
+    assert all(e["failure"] is None and e["stop"] == "success" for e in res["episodes"])
     assert all(e["seed"] >= EVAL_SEED_OFFSET for e in res["episodes"])
     assert res["mean_success_rate"] == 1.0
 
 
+class Hover:
+    """A policy that always asks for the same reachable pose, near no target."""
+
+    def predict(self, observation):
+        return Keypose(np.array([0.45, 0.0, 0.35]), np.array([1.0, 0.0, 0.0, 0.0]), True)
+
+
 def test_planner_failures_are_counted_apart_and_episodes_go_on(tmp_path):
     res = evaluate(Unreachable(), ["reach_target"], episodes=1, max_keyposes=3,
-                   config=EnvConfig(image_size=32), video_dir=str(tmp_path))
+                   config=EnvConfig(image_size=32), video_dir=str(tmp_path), stop_on_repeat=False)
     r = res["tasks"]["reach_target"]
     assert r["success_rate"] == 0.0 and r["planner_failures"] == 1 and r["policy_failures"] == 0
     ep = res["episodes"][0]
-    assert ep["keyposes"] == 3 and ep["failure_reasons"] == ["ik_failed"] * 3
+    assert ep["keyposes"] == 3 and ep["failure_reasons"] == ["ik_failed"] * 3 and ep["stop"] == "max_keyposes"
     assert ep["video"].endswith(".gif") and (tmp_path / ep["video"].split("/")[-1]).exists()
+    # a deviating keypose is the policy's fault even though the planner failed on it
+    assert ep["failure"]["category"] == "position" and r["failure_categories"]["position"] == 1
+    assert res["stop_on_repeat"] is False and r["stopped_early"] == 0
+
+
+def test_early_stop_on_a_repeated_keypose_that_changed_nothing():
+    res = evaluate(Unreachable(), ["reach_target"], episodes=1, max_keyposes=5, config=EnvConfig(image_size=32))
+    ep = res["episodes"][0]
+    assert ep["stop"] == "repeated_keypose" and ep["keyposes"] == 1 and ep["failure_reasons"] == ["ik_failed"]
+    assert res["tasks"]["reach_target"]["stopped_early"] == 1 and res["stop_on_repeat"] is True
+    # the first execution moves the arm, the second changes nothing, the third is not executed
+    ep = evaluate(Hover(), ["reach_target"], episodes=1, max_keyposes=5, cameras=False)["episodes"][0]
+    assert ep["stop"] == "repeated_keypose" and ep["keyposes"] == 2 and ep["failure_reasons"] == []
+    assert ep["failure"]["category"] == "position"
+    assert set(ep["seconds"]) == {"policy", "execute", "observe"}
 
 
 def test_bad_arguments_name_themselves():
@@ -71,4 +95,6 @@ def test_evaluation_in_worker_processes_matches_one_process():
     one = evaluate(expert_factory, ["pick_and_lift"], episodes=2, seed=4, workers=1, cameras=False)
     two = evaluate(expert_factory, ["pick_and_lift"], episodes=2, seed=4, workers=2, cameras=False)
     assert [e["success"] for e in one["episodes"]] == [e["success"] for e in two["episodes"]]
-    assert one["tasks"] == two["tasks"]
+    untimed = [{t: {k: v for k, v in r.items() if k != "seconds_per_episode"} for t, r in res["tasks"].items()}
+               for res in (one, two)]
+    assert untimed[0] == untimed[1]

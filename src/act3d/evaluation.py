@@ -3,7 +3,8 @@
 Runs :func:`act3d.sim.evaluate.evaluate` ``runs`` times (run r uses episode seeds
 ``seed + r * episodes``, so runs see different episodes; the policy's sampling seed is ``seed + r``) and
 writes, into the output folder: ``results.json`` (every run, every episode, per-task mean and std of the
-success rate), ``report.md`` (a Markdown table) and ``success.png`` (a bar chart of success per task).
+success rate, failure categories), ``report.md`` (the success table, failure categories per task and
+their definitions) and ``success.png`` (a bar chart of success per task).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import statistics
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,17 +45,25 @@ _LOADED: dict = {}
 
 
 def summarize_runs(runs: list[dict]) -> dict:
-    """Per task: mean and std (over runs) of the success rate, planner and policy failures; overall mean."""
+    """Per task: mean and std (over runs) of the success rate; planner and policy failures, failure
+    categories and early stops summed over runs; mean seconds per episode; overall mean."""
     tasks = list(runs[0]["tasks"])
     summary = {}
     for t in tasks:
         rates = [r["tasks"][t]["success_rate"] for r in runs]
+        categories: dict[str, int] = {}
+        for r in runs:
+            for c, n in r["tasks"][t].get("failure_categories", {}).items():
+                categories[c] = categories.get(c, 0) + n
         summary[t] = {
             "success_mean": statistics.fmean(rates),
             "success_std": statistics.stdev(rates) if len(rates) > 1 else 0.0,
             "episodes_per_run": runs[0]["tasks"][t]["episodes"],
             "planner_failures": sum(r["tasks"][t]["planner_failures"] for r in runs),
             "policy_failures": sum(r["tasks"][t]["policy_failures"] for r in runs),
+            "failure_categories": categories,
+            "stopped_early": sum(r["tasks"][t].get("stopped_early", 0) for r in runs),
+            "seconds_per_episode": statistics.fmean(r["tasks"][t].get("seconds_per_episode", 0.0) for r in runs),
         }
     means = [r["mean_success_rate"] for r in runs]
     return {"tasks": summary, "mean_success": statistics.fmean(means),
@@ -71,6 +81,31 @@ def markdown_table(summary: dict) -> str:
     lines.append(f"| **mean** | **{100 * summary['mean_success']:.1f} ± {100 * summary['mean_success_std']:.1f}** "
                  "| | | |")
     return "\n".join(lines) + "\n"
+
+
+def failure_table(summary: dict) -> str:
+    """Failed episodes per task and category (summed over runs); a column per category that occurs."""
+    from act3d.sim.failures import CATEGORIES
+
+    totals = {c: sum(s["failure_categories"].get(c, 0) for s in summary["tasks"].values()) for c in CATEGORIES}
+    used = [c for c in CATEGORIES if totals[c]]
+    if not used:
+        return "No failed episodes.\n"
+    lines = ["| task | failed | " + " | ".join(used) + " |", "|---|---|" + "---|" * len(used)]
+    for t, s in summary["tasks"].items():
+        counts = s["failure_categories"]
+        lines.append(f"| {t} | {sum(counts.values())} | " + " | ".join(str(counts.get(c, 0)) for c in used) + " |")
+    lines.append(f"| **all** | **{sum(totals.values())}** | " + " | ".join(f"**{totals[c]}**" for c in used) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def category_definitions() -> str:
+    """The failure categories' definitions as a Markdown list (rules: :mod:`act3d.sim.failures`)."""
+    from act3d.sim.failures import DEFINITIONS
+
+    return ("\nEach failed episode has one category, from its first decisive keypose compared with the scripted "
+            "expert's keypose for the same episode (`act3d.sim.failures`):\n\n"
+            + "".join(f"- `{c}`: {d}\n" for c, d in DEFINITIONS.items()))
 
 
 def bar_chart(summary: dict, path: Path) -> None:
@@ -106,9 +141,10 @@ def bar_chart(summary: dict, path: Path) -> None:
 def evaluate_checkpoint(
     checkpoint: str | os.PathLike, tasks: list[str], out_dir: str | os.PathLike, episodes: int = 25, runs: int = 1,
     seed: int = 0, workers: int = 1, num_ghost_points: int | None = None, camera_noise: float = 0.0,
-    videos: bool = False, image_size: int | None = None, max_keyposes: int = 25,
+    videos: bool = False, image_size: int | None = None, max_keyposes: int = 25, stop_on_repeat: bool = True,
 ) -> dict:
-    """Evaluate a checkpoint; write results.json, report.md, success.png into ``out_dir``; return the results."""
+    """Evaluate a checkpoint; write results.json, report.md, success.png into ``out_dir``; return the results.
+    Prints each run's time and the estimated time left (from the seconds per episode so far)."""
     from act3d.model import Act3DConfig
     from act3d.sim.env import EnvConfig
     from act3d.sim.evaluate import evaluate
@@ -121,22 +157,32 @@ def evaluate_checkpoint(
     config = EnvConfig(image_size=size, camera_noise=camera_noise)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    results = []
+    results, start = [], time.time()
     for r in range(runs):
         factory = CheckpointPolicy(str(path), num_ghost_points, seed=seed + r)
         print(f"evaluation run {r + 1}/{runs}: {len(tasks)} task(s) x {episodes} episodes", flush=True)
         results.append(evaluate(
             factory, tasks, episodes=episodes, seed=seed + r * episodes, workers=workers, config=config,
-            max_keyposes=max_keyposes,
-            video_dir=str(out / "videos" / f"run{r}") if videos else None,
+            max_keyposes=max_keyposes, video_dir=str(out / "videos" / f"run{r}") if videos else None,
+            stop_on_repeat=stop_on_repeat,
         ))
+        elapsed = time.time() - start
+        per_episode = elapsed / ((r + 1) * episodes * len(tasks))
+        print(f"evaluation run {r + 1}/{runs} done: mean success {100 * results[-1]['mean_success_rate']:.1f}%, "
+              f"{elapsed:.0f} s so far ({per_episode:.1f} s per episode); about "
+              f"{per_episode * (runs - r - 1) * episodes * len(tasks):.0f} s left", flush=True)
     summary = summarize_runs(results)
     report = {"checkpoint": str(path), "episodes": episodes, "runs": runs, "seed": seed, "workers": workers,
               "num_ghost_points": num_ghost_points or model_config.num_ghost_points_eval,
               "camera_noise": camera_noise, "image_size": size, "max_keyposes": max_keyposes,
+              "stop_on_repeat": stop_on_repeat, "seconds": round(time.time() - start, 1),
               "summary": summary, "results": results}
     write_text(out / "results.json", json.dumps(report, indent=2, default=str))
-    write_text(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary))
+    early = "on" if stop_on_repeat else "off"
+    write_text(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary)
+               + f"\nEarly stop on repeated keyposes: {early}; wall time {report['seconds']:.0f} s.\n\n"
+               + "## Failure categories (failed episodes, all runs)\n\n" + failure_table(summary)
+               + category_definitions())
     bar_chart(summary, out / "success.png")
     return report
 
@@ -147,9 +193,10 @@ def _run(args) -> int:
     report = evaluate_checkpoint(
         args.checkpoint, parse_tasks(args.tasks), args.out, episodes=args.episodes, runs=args.runs, seed=args.seed,
         workers=args.workers, num_ghost_points=args.ghost_points, camera_noise=args.camera_noise, videos=args.videos,
-        image_size=args.image_size, max_keyposes=args.max_keyposes,
+        image_size=args.image_size, max_keyposes=args.max_keyposes, stop_on_repeat=not args.no_early_stop,
     )
     print(markdown_table(report["summary"]))
+    print(failure_table(report["summary"]))
     print(f"report: {Path(args.out) / 'report.md'}  results: {Path(args.out) / 'results.json'}  "
           f"chart: {Path(args.out) / 'success.png'}")
     return 0
@@ -167,6 +214,8 @@ def register(subparsers) -> None:
     p.add_argument("--camera-noise", type=float, default=0.0, help="random camera displacement std, metres")
     p.add_argument("--image-size", type=int, default=None, help="render size (default: the checkpoint's)")
     p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most")
+    p.add_argument("--no-early-stop", action="store_true",
+                   help="do not end an episode when the policy repeats a keypose that changed nothing")
     p.add_argument("--videos", action="store_true", help="write a GIF per episode")
     p.add_argument("--out", default="outputs/eval", help="output folder")
     p.set_defaults(func=_run)

@@ -1,6 +1,12 @@
 """Evaluating a policy in simulation: N episodes per task on evaluation seeds (disjoint from
 training seeds), at most ``max_keyposes`` decisions per episode, success = the task's condition at
-any control step. Planner failures (IK, collision, no path) are counted apart from policy failures.
+any control step. Planner failures (IK, collision, no path) are counted apart from policy failures,
+and every failed episode gets one category (:mod:`act3d.sim.failures`).
+
+Early stop (``stop_on_repeat``): an episode ends (stop reason ``repeated_keypose``) when the policy
+asks again for the keypose it just asked for (position within 1 mm, rotation within 1 degree, same
+gripper and collision flag) and executing that keypose changed nothing (every joint and object
+coordinate of the simulator within 1e-5 of its value before), so the policy would see the same scene.
 
 The policy is anything with ``predict(observation) -> Keypose`` (optionally ``reset()``), or a
 factory ``callable(env) -> policy`` (needed for privileged policies and for worker processes).
@@ -8,16 +14,33 @@ factory ``callable(env) -> policy`` (needed for privileged policies and for work
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from act3d.geometry import quat_angle
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig
+from act3d.sim.failures import CATEGORIES, categorise, object_points
 from act3d.sim.tasks import get_task
 from act3d.sim.workers import run_jobs, shared, worker_env
 
 PLANNER_FAILURES = ("ik_failed", "goal_in_collision", "no_path")
+#: Early-stop tolerances: metres, radians, and the largest simulator qpos change that counts as none.
+REPEAT_POSITION_TOL = 1e-3
+REPEAT_ROTATION_TOL = np.deg2rad(1.0)
+UNCHANGED_QPOS_TOL = 1e-5
+
+
+def same_keypose(a, b) -> bool:
+    """True when keyposes ``a`` and ``b`` ask for the same thing (within the early-stop tolerances)."""
+    pa, pb = np.asarray(a.position, float), np.asarray(b.position, float)
+    if not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
+        return False
+    return (float(np.linalg.norm(pa - pb)) <= REPEAT_POSITION_TOL
+            and float(quat_angle(a.quat, b.quat)) <= REPEAT_ROTATION_TOL
+            and bool(a.gripper_open) == bool(b.gripper_open) and bool(a.ignore_collisions) == bool(b.ignore_collisions))
 
 
 def _policy_for(env):
@@ -35,25 +58,45 @@ def _episode(job: tuple[str, int, int]) -> dict:
     env = worker_env(task)
     policy = _policy_for(env)
     with_cameras = shared("cameras")
+    start = time.perf_counter()
     obs = env.reset(seed, variation, cameras=with_cameras)
+    expert, objects = env.task.expert(env.scene), object_points(task, env.scene)
     if hasattr(policy, "reset"):
         policy.reset()
-    frames, reasons, steps = [], [], 0
+    frames, keyposes, results = [], [], []
+    seconds = {"policy": 0.0, "execute": 0.0, "observe": time.perf_counter() - start}
+    stop, unchanged = "max_keyposes", False
     for _ in range(shared("max_keyposes")):
+        t0 = time.perf_counter()
         keypose = policy.predict(obs)
-        if shared("video_dir") is not None:
-            frames.append(_annotated(obs.cameras["front"], keypose, steps))
-        result = env.step(keypose)
-        steps += 1
-        if not result.success:
-            reasons.append(result.reason)
-        if env.success:
+        seconds["policy"] += time.perf_counter() - t0
+        if shared("stop_on_repeat") and unchanged and same_keypose(keypose, keyposes[-1]):
+            stop = "repeated_keypose"
             break
+        if shared("video_dir") is not None:
+            frames.append(_annotated(obs.cameras["front"], keypose, len(keyposes)))
+        t0 = time.perf_counter()
+        before, grip = env.scene.data.qpos.copy(), env.executor.gripper_open
+        result = env.step(keypose)
+        unchanged = (grip == env.executor.gripper_open
+                     and float(np.max(np.abs(env.scene.data.qpos - before))) <= UNCHANGED_QPOS_TOL)
+        seconds["execute"] += time.perf_counter() - t0
+        keyposes.append(keypose)
+        results.append(result)
+        if env.success:
+            stop = "success"
+            break
+        t0 = time.perf_counter()
         obs = env.observe(with_cameras)
-    planner = sum(r in PLANNER_FAILURES for r in reasons)
+        seconds["observe"] += time.perf_counter() - t0
+    reasons = [r.reason for r in results if not r.success]
     record = {
         "task": task, "seed": seed, "variation": variation, "instruction": env.instruction, "success": env.success,
-        "keyposes": steps, "planner_failures": planner, "failure_reasons": reasons,
+        "keyposes": len(keyposes), "planner_failures": sum(r in PLANNER_FAILURES for r in reasons),
+        "failure_reasons": reasons, "stop": stop,
+        "failure": None if env.success else categorise(
+            task, expert, objects, keyposes, [None if r.success else r.reason for r in results]),
+        "seconds": {k: round(v, 3) for k, v in seconds.items()},
     }
     if shared("video_dir") is not None and frames:
         record["video"] = _write_gif(frames + [env.render()["front"].rgb], Path(shared("video_dir")), record)
@@ -82,17 +125,22 @@ def _write_gif(frames: list[np.ndarray], folder: Path, record: dict) -> str:
 
 def evaluate(
     policy, tasks: list[str], episodes: int = 25, seed: int = 0, workers: int = 1, max_keyposes: int = 25,
-    config: EnvConfig | None = None, video_dir: str | None = None, cameras: bool = True,
+    config: EnvConfig | None = None, video_dir: str | None = None, cameras: bool = True, stop_on_repeat: bool = True,
 ) -> dict:
     """Run ``policy`` (object or factory ``callable(env)``) for ``episodes`` per task.
 
     Episode i of a task uses simulator seed ``EVAL_SEED_OFFSET + seed + i`` and variation
     ``i % num_variations``. ``cameras=False`` skips rendering (for privileged policies).
+    ``stop_on_repeat``: the early stop of the module docstring.
 
     Returns ``{"tasks": {task: {"episodes", "successes", "success_rate", "planner_failures",
-    "policy_failures", "planner_failed_keyposes", "variations": {v: {"episodes", "successes",
-    "success_rate"}}}}, "mean_success_rate", "episodes": [per-episode records], "seed"}``.
+    "policy_failures", "planner_failed_keyposes", "failure_categories": {category: count},
+    "stopped_early", "seconds_per_episode", "variations": {v: {"episodes", "successes", "success_rate"}}}},
+    "mean_success_rate", "episodes": [per-episode records], "seed", "stop_on_repeat"}``.
     A failed episode counts as a planner failure when any of its keyposes failed in the planner.
+    An episode record has ``stop`` (``success``, ``max_keyposes`` or ``repeated_keypose``), ``failure``
+    (:func:`act3d.sim.failures.categorise`'s result, None on success) and ``seconds`` (wall time of the
+    policy, of executing keyposes, and of reset + observations).
     """
     if not (hasattr(policy, "predict") or isinstance(policy, Callable)):
         raise ValueError("policy must have predict(observation) or be a factory callable(env) -> policy")
@@ -106,9 +154,9 @@ def evaluate(
         jobs += [(t, EVAL_SEED_OFFSET + seed + i, i % n_var) for i in range(episodes)]
     records = list(run_jobs(
         jobs, _episode, config or EnvConfig(), workers, "evaluating", policy=policy, policy_cache={},
-        max_keyposes=max_keyposes, video_dir=video_dir, cameras=cameras,
+        max_keyposes=max_keyposes, video_dir=video_dir, cameras=cameras, stop_on_repeat=stop_on_repeat,
     ))
-    out: dict = {"tasks": {}, "episodes": records, "seed": seed}
+    out: dict = {"tasks": {}, "episodes": records, "seed": seed, "stop_on_repeat": stop_on_repeat}
     for t in tasks:
         rs = [r for r in records if r["task"] == t]
         fails = [r for r in rs if not r["success"]]
@@ -119,10 +167,16 @@ def evaluate(
             variations[v] = {"episodes": len(vr), "successes": ok, "success_rate": ok / len(vr)}
         ok = sum(r["success"] for r in rs)
         planner_failed = sum(r["planner_failures"] > 0 for r in fails)
+        categories = dict.fromkeys(CATEGORIES, 0)
+        for r in fails:
+            categories[r["failure"]["category"]] += 1
         out["tasks"][t] = {
             "episodes": len(rs), "successes": ok, "success_rate": ok / len(rs),
             "planner_failures": planner_failed, "policy_failures": len(fails) - planner_failed,
-            "planner_failed_keyposes": sum(r["planner_failures"] for r in rs), "variations": variations,
+            "planner_failed_keyposes": sum(r["planner_failures"] for r in rs), "failure_categories": categories,
+            "stopped_early": sum(r["stop"] == "repeated_keypose" for r in rs),
+            "seconds_per_episode": float(np.mean([sum(r["seconds"].values()) for r in rs])),
+            "variations": variations,
         }
     out["mean_success_rate"] = float(np.mean([v["success_rate"] for v in out["tasks"].values()]))
     return out
