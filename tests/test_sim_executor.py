@@ -1,4 +1,5 @@
-"""Keypose executor: IK + straight line / RRTConnect + joint tracking + gripper."""
+"""Keypose executor: IK + straight line / RRTConnect + joint tracking + gripper; the planner rejects a goal
+where the gripper itself collides at the first IK solution."""
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ pytest.importorskip("ompl")
 
 from act3d.geometry import quat_angle  # noqa: E402
 from act3d.sim.executor import KeyposeExecutor  # noqa: E402
+from act3d.sim.planner import PlanningError  # noqa: E402
 from act3d.sim.scene import TABLE_TOP_Z, Scene, build_model  # noqa: E402
 from act3d.sim.tasks.base import top_down_quat  # noqa: E402
 from act3d.types import Keypose  # noqa: E402
@@ -118,3 +120,25 @@ def test_invalid_keypose_is_reported(free_scene):
     assert not res.success and res.reason == "invalid_keypose"
     res = ex.execute(Keypose(np.array([0.5, 0, 0]), np.array([0, 0, 0, 3.0]), True))
     assert res.reason == "invalid_keypose"
+
+
+def test_a_goal_where_the_gripper_collides_is_rejected_at_the_first_ik_solution(free_scene):
+    ex = _executor(free_scene)
+    planner, goal, quat = ex.planner, np.array([0.5, 0.0, TABLE_TOP_Z - 0.03]), top_down_quat(0.0)
+    planner.prepare(False, None)
+    start = dict(planner.rng.bit_generator.state)
+    with pytest.raises(PlanningError, match="goal_in_collision"):
+        planner.ik_candidates(goal, quat, free_scene.arm_q())
+    after_early_reject = planner.rng.bit_generator.state
+    # the full search: every solution collides, and the generator ends where the early reject left it
+    planner.rng.bit_generator.state = start
+    planner.gripper_blocked = lambda q: False
+    try:
+        solutions = planner.ik_candidates(goal, quat, free_scene.arm_q())
+    finally:
+        del planner.gripper_blocked
+    assert solutions and not any(planner.valid(q) for q in solutions)
+    assert planner.rng.bit_generator.state == after_early_reject
+    # with ignore_collisions the gripper may touch: no early reject
+    planner.prepare(True, None)
+    assert not planner.gripper_blocked(solutions[0])

@@ -42,6 +42,9 @@ class PlannerConfig:
     max_joint_jump: float = 0.25  # radians between consecutive straight-line waypoints
     check_step: float = 0.02  # radians between collision checks along a joint-space segment
     penetration_tol: float = 1e-3
+    # a gripper contact this much deeper than penetration_tol at one IK solution collides at every other
+    # (solutions differ by < 2 * ik_position_tol + 2 * ik_rotation_tol * 0.15 m at the gripper's geoms)
+    gripper_margin: float = 5e-3
     rrt_timeout: float = 3.0
     rrt_range: float = 0.5
     limit_margin: float = 0.03  # radians kept clear of the joint limits (MuJoCo's limits are soft)
@@ -123,7 +126,13 @@ class MotionPlanner:
     def ik_candidates(self, position, quat_xyzw, q_current) -> list[np.ndarray]:
         """IK solutions from the current configuration, home and random seeds (a second, larger
         batch of random seeds only when the first finds nothing), best first: clear of the joint
-        limits, then nearest to ``q_current``."""
+        limits, then nearest to ``q_current``.
+
+        Raises :class:`PlanningError` ``goal_in_collision`` at the first solution whose gripper is
+        blocked (:meth:`gripper_blocked`; call :meth:`prepare` first): every solution would collide.
+        The random seeds of a batch are drawn before it runs, so stopping early leaves the generator
+        where the full search would have.
+        """
         lo, hi = self.scene.arm_limits[:, 0], self.scene.arm_limits[:, 1]
         n = self.config.ik_random_seeds
         sols: list[np.ndarray] = []
@@ -131,6 +140,8 @@ class MotionPlanner:
                       [self.rng.uniform(lo, hi) for _ in range(2 * n)]):
             for s in seeds:
                 q = self.ik(position, quat_xyzw, s)
+                if q is not None and not sols and self.gripper_blocked(q):
+                    raise PlanningError("goal_in_collision", "the gripper collides at the goal pose")
                 if q is not None and not any(np.max(np.abs(q - o)) < 1e-2 for o in sols):
                     sols.append(q)
             if sols:
@@ -144,8 +155,9 @@ class MotionPlanner:
         return float(np.min(np.minimum(q - lim[:, 0], lim[:, 1] - q)))
 
     # -- collision checking ---------------------------------------------------------------------
-    def _contacts(self, q: np.ndarray) -> set[tuple[int, int]]:
-        """Geom pairs (robot or held object first) penetrating at arm configuration ``q``."""
+    def _contacts(self, q: np.ndarray, depth: float | None = None) -> set[tuple[int, int]]:
+        """Geom pairs (robot or held object first) penetrating at arm configuration ``q`` by more than
+        ``depth`` metres (default ``penetration_tol``)."""
         m, d, sc = self.scene.model, self._scratch, self.scene
         d.qpos[sc.arm_qpos] = q
         if self._held is not None:
@@ -164,8 +176,9 @@ class MotionPlanner:
         mujoco.mj_collision(m, d)
         mover = self._robot | self._held_geoms
         out = set()
+        depth = self.config.penetration_tol if depth is None else depth
         for c in d.contact[: d.ncon]:
-            if c.dist > -self.config.penetration_tol:
+            if c.dist > -depth:
                 continue
             g1, g2 = int(c.geom1), int(c.geom2)
             if g2 in mover and g1 not in mover:
@@ -186,6 +199,14 @@ class MotionPlanner:
         if np.any(q < lo - 1e-6) or np.any(q > hi + 1e-6):
             return False
         return not (self._contacts(q) - self._allowed)
+
+    def gripper_blocked(self, q: np.ndarray) -> bool:
+        """True when, at arm configuration ``q``, the gripper or the held object penetrates something by
+        more than ``penetration_tol + gripper_margin`` (a contact not present at the start, and not
+        ignored): every configuration putting the grip site at the same pose then collides."""
+        grip = self._gripper | self._held_geoms
+        deep = self._contacts(q, self.config.penetration_tol + self.config.gripper_margin) - self._allowed
+        return any(g1 in grip for g1, _ in deep)
 
     def segment_valid(self, qa: np.ndarray, qb: np.ndarray) -> bool:
         n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / self.config.check_step)))
