@@ -20,6 +20,7 @@ SUBSYSTEMS = [
     "act3d.train_commands",
     "act3d.evaluation",
     "act3d.quickstart",
+    "act3d.benchmark",
     "act3d.serve",
 ]
 

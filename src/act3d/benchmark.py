@@ -1,0 +1,214 @@
+"""``act3d benchmark``: the whole benchmark as one repeatable command, everything under ``--out``.
+
+1. demos: ``episodes`` expert episodes per task (training seeds 0 .. demos - 1) into ``demos.hdf5``;
+   reused when ``demos.json`` (written after a finished recording) asks for the same tasks, demo
+   count and image size and the file still holds the demos it counted; a demo file that does not
+   match is an error (never overwritten).
+2. train: the named config (``--config``, ``--set`` overrides, as ``act3d train``) into ``train/``,
+   resuming when it already holds checkpoints (the config must then be the same, as for ``--resume``).
+3. evaluate: ``runs`` x ``episodes`` per task with :func:`act3d.evaluation.evaluate_checkpoint` into ``eval/``.
+4. report: ``report.md`` (settings, wall time per phase, success table, failure categories) and
+   ``benchmark.json`` (the same, machine-readable).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from act3d.atomic import write_text
+
+DEMO_FILE, DEMO_RECORD = "demos.hdf5", "demos.json"
+
+
+def _duration(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h} h {m} min {s} s" if h else f"{m} min {s} s" if m else f"{s} s"
+
+
+def _phase(n: int, text: str) -> float:
+    print(f"[{n}/4] {text} ({time.strftime('%H:%M:%S')})", flush=True)
+    return time.time()
+
+
+def _done(n: int, start: float) -> float:
+    seconds = time.time() - start
+    print(f"[{n}/4] done in {_duration(seconds)}", flush=True)
+    return round(seconds, 1)
+
+
+def demo_counts(path: Path) -> dict[str, int]:
+    """Demos per task in a demo file."""
+    from act3d.data.store import DemoReader
+
+    counts: dict[str, int] = {}
+    with DemoReader(path) as reader:
+        for view in reader:
+            counts[view.task] = counts.get(view.task, 0) + 1
+    return counts
+
+
+def prepare_demos(folder: Path, tasks: list[str], demos: int, image_size: int, workers: int) -> dict:
+    """Record the demos into ``folder/demos.hdf5`` or reuse them (see the module docstring).
+    Returns ``{"path", "reused", "counts": {task: demos}, "record": recording stats or None}``."""
+    from act3d.sim.env import EnvConfig
+    from act3d.sim.record import record_demos
+
+    path, record_path = folder / DEMO_FILE, folder / DEMO_RECORD
+    wanted = {"tasks": sorted(tasks), "demos": demos, "seed": 0, "image_size": image_size}
+    if path.exists():
+        record = json.loads(record_path.read_text()) if record_path.exists() else None
+        if record is None:
+            raise ValueError(f"--out: {path} was not recorded by a finished `act3d benchmark` (no {DEMO_RECORD}); "
+                             "remove it or choose another --out")
+        asked = {k: record.get(k) for k in wanted}
+        if asked != wanted:
+            diff = ", ".join(f"{k} {asked[k]} (asked {wanted[k]})" for k in wanted if asked[k] != wanted[k])
+            raise ValueError(f"--out: {path} holds other demos: {diff}; remove it or choose another --out "
+                             "(--tasks, --demos and the config's image size must match)")
+        counts = demo_counts(path)
+        if counts != record["counts"]:
+            raise ValueError(f"--out: {path} holds {counts}, but {DEMO_RECORD} recorded {record['counts']}; "
+                             "remove both to record again")
+        return {"path": str(path), "reused": True, "counts": counts, "record": None}
+    partial = folder / "demos.partial.hdf5"
+    partial.unlink(missing_ok=True)  # an interrupted recording of ours
+    stats = record_demos(tasks, demos, str(partial), seed=0, workers=workers, config=EnvConfig(image_size=image_size))
+    counts = demo_counts(partial)
+    missing = [t for t in tasks if counts.get(t, 0) == 0]
+    if missing:
+        raise RuntimeError(f"the expert solved no episode of {', '.join(missing)}; see {partial}")
+    write_text(record_path, json.dumps({**wanted, "counts": counts, "stats": stats}, indent=2) + "\n")
+    partial.rename(path)
+    return {"path": str(path), "reused": False, "counts": counts, "record": stats}
+
+
+def _check(name: str, value: int, low: int = 1) -> None:
+    if value < low:
+        raise ValueError(f"{name}: must be >= {low}, got {value}")
+
+
+def benchmark(
+    out: str | Path, tasks: list[str], demos: int = 100, config: str = "cpu-quickstart",
+    overrides: list[str] | None = None, episodes: int = 25, runs: int = 3, workers: int = 2, seed: int = 0,
+    max_keyposes: int = 25, command: str | None = None,
+) -> dict:
+    """Demos -> training -> evaluation -> report (see the module docstring). Returns what
+    ``benchmark.json`` holds: ``settings``, ``seconds`` per phase, ``demos``, ``checkpoint``, ``summary``."""
+    from act3d.checkpoint import latest_checkpoint
+    from act3d.config import load_train_config
+    from act3d.evaluation import evaluate_checkpoint
+    from act3d.train import train
+
+    for name, value in (("--demos", demos), ("--episodes", episodes), ("--runs", runs), ("--workers", workers),
+                        ("--max-keyposes", max_keyposes)):
+        _check(name, value)
+    _check("--seed", seed, 0)
+    if not tasks:
+        raise ValueError("--tasks: no task given")
+    out = Path(out)
+    overrides = list(overrides or [])
+    # every argument is checked before any work
+    train_config = load_train_config(config, [f"output_dir={out / 'train'}",
+                                              f'data.paths=["{out / DEMO_FILE}"]', *overrides])
+    if train_config.data.image_size[0] != train_config.data.image_size[1]:
+        raise ValueError(f"--set data.image_size: the simulator renders square images, "
+                         f"got {train_config.data.image_size}")
+    out.mkdir(parents=True, exist_ok=True)
+    settings = {"command": command, "tasks": tasks, "demos": demos, "config": config, "overrides": overrides,
+                "episodes": episodes, "runs": runs, "workers": workers, "seed": seed, "max_keyposes": max_keyposes,
+                "optim.steps": train_config.optim.steps, "image_size": train_config.data.image_size[0]}
+    seconds: dict[str, float] = {}
+    begin = time.time()
+
+    start = _phase(1, f"demos: {demos} expert episodes per task for {len(tasks)} task(s) -> {out / DEMO_FILE}")
+    demo_info = prepare_demos(out, tasks, demos, train_config.data.image_size[0], workers)
+    print(f"      {'reused' if demo_info['reused'] else 'recorded'}: {demo_info['counts']}", flush=True)
+    seconds["demos"] = _done(1, start)
+
+    resume = latest_checkpoint(train_config.output_dir) is not None
+    start = _phase(2, f"training {config} for {train_config.optim.steps} steps -> {train_config.output_dir}"
+                      f"{' (resuming)' if resume else ''}")
+    result = train(train_config, resume=resume)
+    seconds["train"] = _done(2, start)
+
+    start = _phase(3, f"evaluating {result.checkpoint}: {runs} run(s) x {episodes} episodes x {len(tasks)} task(s)")
+    report = evaluate_checkpoint(result.checkpoint, tasks, out / "eval", episodes=episodes, runs=runs, seed=seed,
+                                 workers=workers, max_keyposes=max_keyposes)
+    seconds["eval"] = _done(3, start)
+
+    start = _phase(4, f"report -> {out / 'report.md'}")
+    seconds["total"] = round(time.time() - begin, 1)
+    summary = {"settings": settings, "seconds": seconds, "demos": demo_info, "checkpoint": str(result.checkpoint),
+               "train_step": result.step, "stop_on_repeat": report["stop_on_repeat"], "summary": report["summary"]}
+    write_text(out / "benchmark.json", json.dumps(summary, indent=2, default=str) + "\n")
+    write_text(out / "report.md", markdown_report(summary))
+    _done(4, start)
+    return summary
+
+
+def markdown_report(result: dict) -> str:
+    """report.md: settings, wall time per phase, the success table, failure categories and their definitions."""
+    from act3d.evaluation import category_definitions, failure_table, markdown_table
+
+    s, t = result["settings"], result["seconds"]
+    demos = result["demos"]
+    overrides = " with " + " ".join(f"`{o}`" for o in s["overrides"]) if s["overrides"] else ""
+    early = "on" if result["stop_on_repeat"] else "off"
+    lines = [
+        "# act3d benchmark", "",
+        f"Command: `{s['command']}`" if s["command"] else "", "",
+        "| setting | value |", "|---|---|",
+        f"| tasks | {', '.join(s['tasks'])} |",
+        f"| demos per task (expert episodes, training seeds 0-{s['demos'] - 1}) | {s['demos']} "
+        f"({'reused' if demos['reused'] else 'recorded'}; kept: "
+        f"{', '.join(f'{k} {v}' for k, v in sorted(demos['counts'].items()))}) |",
+        f"| training config | {s['config']}{overrides} |",
+        f"| training steps | {result['train_step']} (checkpoint `{result['checkpoint']}`) |",
+        f"| image size | {s['image_size']} px |",
+        f"| evaluation | {s['runs']} run(s) x {s['episodes']} episodes per task, seed {s['seed']}, "
+        f"at most {s['max_keyposes']} keyposes, early stop on repeated keyposes {early}, "
+        f"{s['workers']} worker(s) |", "",
+        "| phase | wall time |", "|---|---|",
+        f"| demos | {_duration(t['demos'])} |", f"| training | {_duration(t['train'])} |",
+        f"| evaluation | {_duration(t['eval'])} |", f"| **total** | **{_duration(t['total'])}** |", "",
+        "## Success", "", markdown_table(result["summary"]),
+        "## Failure categories (failed episodes, all runs)", "", failure_table(result["summary"]),
+        category_definitions(),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _run(args) -> int:
+    from act3d.sim.commands import parse_tasks
+
+    try:
+        tasks = list(dict.fromkeys(parse_tasks(args.tasks)))  # each task once
+    except ValueError as err:
+        raise ValueError(str(err) if str(err).startswith("--tasks") else f"--tasks: {err}") from None
+    command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None
+    result = benchmark(args.out, tasks, args.demos, args.config, args.set, args.episodes, args.runs, args.workers,
+                       args.seed, args.max_keyposes, command=command)
+    print((Path(args.out) / "report.md").read_text())
+    print(f"total {_duration(result['seconds']['total'])}; report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("benchmark", help="demos -> train -> evaluate -> report, repeatable (reuses demos, "
+                                                "resumes training)")
+    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (default)")
+    p.add_argument("--demos", type=int, default=100, help="expert demos per task (default 100)")
+    p.add_argument("--out", default="outputs/benchmark", help="output folder (default outputs/benchmark)")
+    p.add_argument("--config", default="cpu-quickstart", help="named training config or file (default cpu-quickstart)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="training config overrides")
+    p.add_argument("--episodes", type=int, default=25, help="evaluation episodes per task per run (default 25)")
+    p.add_argument("--runs", type=int, default=3, help="evaluation runs (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most (default 25)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes for demos and evaluation (default 2)")
+    p.set_defaults(func=_run)
