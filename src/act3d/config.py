@@ -37,7 +37,7 @@ class DataConfig:
     paths: training demo files (.hdf5). val_paths: held-out demo files; or, when empty, val_fraction
     of the training files' demos is held out (every 1/val_fraction-th demo, by index: deterministic).
     cameras: camera names in model order. image_size: [H, W] pixels; the stored images must have it.
-    augment: random rescale-crop with scale_range (SPEC section 3); max_yaw radians about the workspace
+    augment: random rescale-crop with scale_range (one scale, as the public code); max_yaw radians about the workspace
     centre (0 = off). keyposes_per_item: None = one keypose per sample; n = up to n consecutive
     keyposes of one episode per sample (as the reference batches).
     sample_by: "keypose" = every training item equally often; "episode" = every demo equally often (a random

@@ -1,6 +1,6 @@
 """Act3D training: ``train(config) -> TrainResult`` (also behind ``act3d train`` and the quickstart).
 
-Protocol (SPEC.md section 3): AdamW (lr 1e-4, weight decay 5e-4 on weight matrices, none on biases and
+Protocol (the Act3D paper and its public code): AdamW (lr 1e-4, weight decay 5e-4 on weight matrices, none on biases and
 norms), optional linear warm-up then constant or cosine learning rate, gradient clipping, bf16
 autocast (config ``optim.bf16``), fine stages anchored on the true position.
 

@@ -2,7 +2,7 @@
 
 - :mod:`act3d.data.schema`   ``Demo`` / ``CameraFrames``, the HDF5 key table, validation
 - :mod:`act3d.data.store`    ``DemoWriter`` (append, crash-safe), ``DemoReader`` (lazy), ``validate_file``
-- :mod:`act3d.data.keyposes` ``detect_keyposes`` (SPEC.md section 1)
+- :mod:`act3d.data.keyposes` ``detect_keyposes`` (the Act3D / PerAct keypose rule)
 - :mod:`act3d.data.dataset`  ``KeyposeDataset`` and ``collate`` (model input conventions)
 - :mod:`act3d.data.augment`  rescale-crop and yaw augmentation on torch tensors
 - :mod:`act3d.data.bounds`   ``WorkspaceBounds``, ``compute_bounds``

@@ -1,7 +1,7 @@
 """Act3D training samples from demo files.
 
 A sample pairs the observation at keypose k - 1 (or at step 0 for k = 0) with the action = keypose k
-(SPEC.md section 1). Observations are in the model's input conventions:
+(the Act3D training pairs). Observations are in the model's input conventions:
 
     rgb (N, 3, H, W) float32 in [0, 1]      xyz (N, 3, H, W) float32 world metres (0 where invalid)
     valid (N, H, W) bool                    instruction: str        task: str      variation: int64 ()

@@ -1,6 +1,6 @@
 """Keypose discovery: which control steps of a demonstration are the targets the policy learns.
 
-Rule (SPEC.md section 1, as the reference implementation applies it): step t > 0 is a keypose if
+Rule (the Act3D paper's, as the public reference implementation applies it): step t > 0 is a keypose if
 - the gripper open state changes at t (differs from step t - 1), or
 - every joint velocity is near zero (``|v| <= velocity_threshold``), the gripper state is the same
   over steps t - 2 .. t + 1, t is not the second-to-last step, and no velocity keypose happened in
