@@ -1,5 +1,5 @@
-"""The checkpoint shipped in ``pretrained/cpu-quickstart`` still loads with today's code and still
-solves its tasks (its README reports 96% over 25 x 3 episodes)."""
+"""The checkpoints shipped in ``pretrained/`` still load with today's code and still solve their tasks
+(each README reports its measured success over 25 x 3 episodes)."""
 
 from pathlib import Path
 
@@ -9,25 +9,36 @@ from act3d.checkpoint import resolve_pretrained_model
 from act3d.config import load_train_config
 from act3d.model import Act3DConfig
 
-SHIPPED = Path(__file__).resolve().parents[1] / "pretrained" / "cpu-quickstart"
-TASKS = ["reach_target", "push_button", "pick_and_lift"]
+PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
+QUICKSTART_TASKS = ["reach_target", "push_button", "pick_and_lift"]
+BENCHMARK_TASKS = ["open_drawer", "pick_and_lift", "push_button", "put_block_in_container", "put_nut_on_peg",
+                   "reach_target", "slide_block_to_target", "stack_blocks"]
+# name -> (tasks it was trained on, tasks checked in simulation, episodes per task, successes required)
+SHIPPED = {
+    "cpu-quickstart": (QUICKSTART_TASKS, QUICKSTART_TASKS, 4, 10),  # of 12; measured 96% over 225 episodes
+    "cpu-benchmark": (BENCHMARK_TASKS, ["reach_target", "push_button"], 3, 4),  # of 6; measured 96% and 88%
+}
 
 
-def test_shipped_checkpoint_matches_the_quickstart_config():
-    saved = Act3DConfig.load(resolve_pretrained_model(SHIPPED) / "config.json")
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_checkpoint_matches_the_cpu_quickstart_config(name):
+    saved = Act3DConfig.load(resolve_pretrained_model(PRETRAINED / name) / "config.json")
     quickstart = load_train_config("cpu-quickstart").model
     for field in ("backbone", "language", "embedding_dim", "token_colour", "num_ghost_points_eval"):
         assert getattr(saved, field) == getattr(quickstart, field), field
     assert saved.extra["cameras"] == ["front", "left_shoulder", "right_shoulder", "wrist"]
-    assert set(saved.extra["workspace_bounds"]["tasks"]) == set(TASKS)
+    assert set(saved.extra["workspace_bounds"]["tasks"]) == set(SHIPPED[name][0])
 
 
 @pytest.mark.slow
-def test_shipped_checkpoint_solves_its_tasks_in_simulation():
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_checkpoint_solves_its_tasks_in_simulation(name):
     pytest.importorskip("mujoco")
     from act3d.evaluation import CheckpointPolicy
     from act3d.sim.evaluate import evaluate
 
-    result = evaluate(CheckpointPolicy(str(resolve_pretrained_model(SHIPPED))), TASKS, episodes=4, workers=1)
+    _, tasks, episodes, required = SHIPPED[name]
+    result = evaluate(CheckpointPolicy(str(resolve_pretrained_model(PRETRAINED / name))), tasks, episodes=episodes,
+                      workers=1)
     successes = sum(r["success"] for r in result["episodes"])
-    assert successes >= 10, result["tasks"]  # of 12; measured 96% over 225 episodes
+    assert successes >= required, result["tasks"]
