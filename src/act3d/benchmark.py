@@ -95,17 +95,17 @@ def _check(name: str, value: int, low: int = 1) -> None:
 def benchmark(
     out: str | Path, tasks: list[str], demos: int = 100, config: str = "cpu-quickstart",
     overrides: list[str] | None = None, episodes: int = 25, runs: int = 3, workers: int = 2, seed: int = 0,
-    max_keyposes: int = 25, command: str | None = None,
+    max_keyposes: int = 25, command: str | None = None, procs: int = 1,
 ) -> dict:
     """Demos -> training -> evaluation -> report (see the module docstring). Returns what
     ``benchmark.json`` holds: ``settings``, ``seconds`` per phase, ``demos``, ``checkpoint``, ``summary``."""
     from act3d.checkpoint import latest_checkpoint
     from act3d.config import load_train_config
     from act3d.evaluation import evaluate_checkpoint
-    from act3d.train import train
+    from act3d.local_processes import train_in_processes
 
     for name, value in (("--demos", demos), ("--episodes", episodes), ("--runs", runs), ("--workers", workers),
-                        ("--max-keyposes", max_keyposes)):
+                        ("--max-keyposes", max_keyposes), ("--procs", procs)):
         _check(name, value)
     _check("--seed", seed, 0)
     if not tasks:
@@ -121,6 +121,7 @@ def benchmark(
     out.mkdir(parents=True, exist_ok=True)
     settings = {"command": command, "tasks": tasks, "demos": demos, "config": config, "overrides": overrides,
                 "episodes": episodes, "runs": runs, "workers": workers, "seed": seed, "max_keyposes": max_keyposes,
+                "procs": procs,
                 "optim.steps": train_config.optim.steps, "image_size": train_config.data.image_size[0]}
     seconds: dict[str, float] = {}
     begin = time.time()
@@ -133,7 +134,7 @@ def benchmark(
     resume = latest_checkpoint(train_config.output_dir) is not None
     start = _phase(2, f"training {config} for {train_config.optim.steps} steps -> {train_config.output_dir}"
                       f"{' (resuming)' if resume else ''}")
-    result = train(train_config, resume=resume)
+    result = train_in_processes(train_config, procs, resume=resume)
     seconds["train"] = _done(2, start)
 
     start = _phase(3, f"evaluating {result.checkpoint}: {runs} run(s) x {episodes} episodes x {len(tasks)} task(s)")
@@ -192,7 +193,7 @@ def _run(args) -> int:
         raise ValueError(str(err) if str(err).startswith("--tasks") else f"--tasks: {err}") from None
     command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None
     result = benchmark(args.out, tasks, args.demos, args.config, args.set, args.episodes, args.runs, args.workers,
-                       args.seed, args.max_keyposes, command=command)
+                       args.seed, args.max_keyposes, command=command, procs=args.procs)
     print((Path(args.out) / "report.md").read_text())
     print(f"total {_duration(result['seconds']['total'])}; report: {Path(args.out) / 'report.md'}")
     return 0
@@ -211,4 +212,6 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
     p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most (default 25)")
     p.add_argument("--workers", type=int, default=2, help="worker processes for demos and evaluation (default 2)")
+    p.add_argument("--procs", type=int, default=1, help="training processes (act3d train --procs; optim.batch_size "
+                                                        "is per process; default 1)")
     p.set_defaults(func=_run)
