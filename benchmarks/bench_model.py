@@ -38,6 +38,17 @@ CONFIGS = {
 VARIANTS = ("fp32", "bf16", "fp32-full-fpn")
 
 
+def median_time(fn, repeats: int) -> float:
+    """Seconds: median of ``repeats`` calls of ``fn`` after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
 def run_one(config_name: str, variant: str, repeats: int, batch: int) -> dict:
     import torch
 
@@ -84,23 +95,14 @@ def run_one(config_name: str, variant: str, repeats: int, batch: int) -> dict:
         with torch.no_grad(), autocast:
             model(inputs)
 
-    def timed(fn):
-        fn()  # warm-up
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - start)
-        return statistics.median(times)
-
     result = {
         "config": config_name,
         "variant": variant,
         "batch": batch,
         "threads": torch.get_num_threads(),
         "trainable_parameters": model.num_trainable_parameters(),
-        "train_step_s": round(timed(train_step), 3),
-        "inference_s": round(timed(inference), 3),
+        "train_step_s": round(median_time(train_step, repeats), 3),
+        "inference_s": round(median_time(inference, repeats), 3),
     }
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     return result

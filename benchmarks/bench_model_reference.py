@@ -22,12 +22,12 @@ from __future__ import annotations
 import argparse
 import json
 import resource
-import statistics
 import subprocess
 import sys
-import time
 import types
 from pathlib import Path
+
+from bench_model import median_time  # this script runs from benchmarks/, with the reference venv
 
 WORKSPACE = ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0))  # = Act3DConfig's default workspace, as in bench_model.py
 INSTRUCTION_TOKENS, INSTRUCTION_DIM = 53, 512
@@ -122,15 +122,6 @@ def run(path: Path, repeats: int, batch: int) -> dict:
         with torch.no_grad():
             model(rgb, pcd, instruction, curr_gripper)
 
-    def timed(fn):
-        fn()  # warm-up
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - start)
-        return statistics.median(times)
-
     commit = subprocess.run(["git", "-C", str(path), "rev-parse", "HEAD"], capture_output=True, text=True)
     result = {
         "config": "paper",
@@ -141,8 +132,8 @@ def run(path: Path, repeats: int, batch: int) -> dict:
         "threads": torch.get_num_threads(),
         "torch": torch.__version__,
         "trainable_parameters": sum(p.numel() for p in trainable),
-        "train_step_s": round(timed(train_step), 3),
-        "inference_s": round(timed(inference), 3),
+        "train_step_s": round(median_time(train_step, repeats), 3),
+        "inference_s": round(median_time(inference, repeats), 3),
     }
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     return result
