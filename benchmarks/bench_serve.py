@@ -90,9 +90,9 @@ def main() -> None:
     args = parser.parse_args()
 
     from act3d import wire
-    from act3d.client import PolicyClient
-    from act3d.config import load_train_config
     from act3d.model import Act3D
+    from act3d.robot.client import PolicyClient
+    from act3d.train.config import load_train_config
     from act3d.types import Observation
 
     train = load_train_config("cpu-quickstart")

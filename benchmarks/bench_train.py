@@ -75,15 +75,17 @@ def profile_phases(args) -> dict:
     import torch
     from torch.profiler import ProfilerActivity, profile, record_function
 
-    from act3d.config import load_train_config
-    from act3d.train import _setup, build_training, prepare_data, train_step
+    from act3d.train.config import load_train_config
+    from act3d.train.data import prepare_data
+    from act3d.train.distributed import setup_distributed
+    from act3d.train.loop import build_training, train_step
 
     warmup, n = 5, args.profile_steps
     config = load_train_config("cpu-quickstart", [
         f"data.paths={args.data}", f"data.cache_dir={args.cache_dir}", f"optim.steps={warmup + n}"])
     config.output_dir = tempfile.mkdtemp(prefix="bench_train_profile_")
     data = prepare_data(config)
-    d = _setup(config)
+    d = setup_distributed(config)
     t = build_training(config, data, None, d)
     t.model.train()
     generator, batches = torch.Generator(), iter(t.loader)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 from fixtures_data import make_demo
 
-from act3d.config import TrainConfig, load_train_config
 from act3d.data.store import DemoWriter
+from act3d.train.config import TrainConfig, load_train_config
 
 SIZE = 64
 CAMERAS = ("front", "left")

@@ -6,9 +6,9 @@ import json
 import pytest
 from fixtures_data import make_demo
 
-from act3d.benchmark import DEMO_FILE, DEMO_RECORD, prepare_demos
 from act3d.cli import main
 from act3d.data.store import DemoWriter
+from act3d.workflows.benchmark import DEMO_FILE, DEMO_RECORD, prepare_demos
 
 TINY = ["data.image_size=[64,64]", "data.val_fraction=0.0", "data.feature_cache=false", "model.backbone=none",
         "model.language=none", "model.embedding_dim=24", "model.num_heads=2", "model.num_ghost_points_train=90",

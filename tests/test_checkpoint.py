@@ -5,8 +5,9 @@ import os
 import pytest
 import torch
 
-import act3d.checkpoint as ckpt_module
-from act3d.checkpoint import (
+import act3d.train.checkpoint as ckpt_module
+from act3d.model import Act3D, Act3DConfig
+from act3d.train.checkpoint import (
     latest_checkpoint,
     list_checkpoints,
     load_checkpoint,
@@ -14,7 +15,6 @@ from act3d.checkpoint import (
     resolve_pretrained_model,
     save_checkpoint,
 )
-from act3d.model import Act3D, Act3DConfig
 
 
 def tiny_model(seed=0) -> Act3D:

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from websockets.sync.server import serve
 
-from act3d import wire
-from act3d.client import PolicyClient, ServerError
-from act3d.sensors import FieldError
+from act3d.errors import FieldError
+from act3d.robot import wire
+from act3d.robot.client import PolicyClient, ServerError
 from act3d.types import CameraObservation, Keypose, Observation
 
 OBS = Observation({"front": CameraObservation(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4), np.float32),

@@ -5,8 +5,8 @@ import json
 import pytest
 from fixtures_train import tiny_config, write_demos
 
-from act3d.config import ConfigError, TrainConfig, apply_overrides, load_train_config
-from act3d.train import train
+from act3d.train.config import ConfigError, TrainConfig, apply_overrides, load_train_config
+from act3d.train.loop import train
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +102,7 @@ def test_explicit_bounds_are_kept_and_auto_bounds_follow_the_data(tmp_path, demo
     explicit = tiny_config(demos, tmp_path / "a", "model.workspace_lower=[-1,-1,-1]", "model.workspace_upper=[2,2,2]")
     assert explicit.data.auto_bounds is False
     from act3d.data.bounds import compute_bounds
-    from act3d.train import prepare_data
+    from act3d.train.data import prepare_data
 
     prepare_data(explicit)
     assert explicit.model.workspace_lower == (-1.0, -1.0, -1.0)

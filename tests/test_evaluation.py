@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from act3d.evaluation import bar_chart, category_definitions, failure_table, markdown_table, summarize_runs
 from act3d.sim.failures import CATEGORIES
+from act3d.workflows.evaluation import bar_chart, category_definitions, failure_table, markdown_table, summarize_runs
 
 
 def run(rates: dict, categories: dict | None = None) -> dict:

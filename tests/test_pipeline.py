@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from act3d.config import load_train_config
-from act3d.evaluation import evaluate_checkpoint
-from act3d.train import train
+from act3d.train.config import load_train_config
+from act3d.train.loop import train
+from act3d.workflows.evaluation import evaluate_checkpoint
 
 TINY = ["data.image_size=[64,64]", "data.val_fraction=0.0", "data.feature_cache=false", "model.backbone=none",
         "model.embedding_dim=24", "model.num_heads=2", "model.num_ghost_points_eval=300", "optim.batch_size=2",

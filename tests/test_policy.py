@@ -5,9 +5,11 @@ import pytest
 import torch
 
 from act3d import geometry
+from act3d.errors import ObservationError
 from act3d.model import Act3D, Act3DConfig
-from act3d.policy import Act3DPolicy, ObservationError, resize_view
+from act3d.policy import Act3DPolicy
 from act3d.types import CameraObservation, Keypose, Observation
+from act3d.views import resize_view
 
 CAMERAS = ["front", "wrist"]
 

@@ -5,9 +5,9 @@ from pathlib import Path
 
 import pytest
 
-from act3d.checkpoint import resolve_pretrained_model
-from act3d.config import load_train_config
 from act3d.model import Act3DConfig
+from act3d.train.checkpoint import resolve_pretrained_model
+from act3d.train.config import load_train_config
 
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 QUICKSTART_TASKS = ["reach_target", "push_button", "pick_and_lift"]
@@ -34,8 +34,8 @@ def test_shipped_checkpoint_matches_the_cpu_quickstart_config(name):
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_checkpoint_solves_its_tasks_in_simulation(name):
     pytest.importorskip("mujoco")
-    from act3d.evaluation import CheckpointPolicy
     from act3d.sim.evaluate import evaluate
+    from act3d.workflows.evaluation import CheckpointPolicy
 
     _, tasks, episodes, required = SHIPPED[name]
     result = evaluate(CheckpointPolicy(str(resolve_pretrained_model(PRETRAINED / name))), tasks, episodes=episodes,

@@ -6,21 +6,18 @@ import numpy as np
 import pytest
 
 from act3d import geometry
-from act3d.policy import ObservationError
-from act3d.sensors import (
-    FieldError,
-    OutOfWorkspaceError,
+from act3d.errors import FieldError, ObservationError, OutOfWorkspaceError
+from act3d.robot.sensors import (
     WorkspaceCheck,
     camera_view,
     check_workspace,
-    crop_view,
     depth_to_metres,
     depth_to_millimetres,
-    fit_view,
     transform_from_translation_quat,
     wrist_camera_extrinsics,
 )
 from act3d.types import CameraObservation, Observation
+from act3d.views import crop_view, fit_view
 
 WORKSPACE = WorkspaceCheck((-0.3, -0.5, -0.2), (0.9, 0.5, 0.6))
 

@@ -22,12 +22,12 @@ from fixtures_data import camera, render
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from act3d import wire
-from act3d.client import PolicyClient, ServerError
 from act3d.model import Act3D, Act3DConfig
 from act3d.policy import Act3DPolicy
-from act3d.sensors import depth_to_millimetres
-from act3d.serve import PolicyServer, model_workspace
+from act3d.robot import wire
+from act3d.robot.client import PolicyClient, ServerError
+from act3d.robot.sensors import depth_to_millimetres
+from act3d.robot.serve import PolicyServer, model_workspace
 from act3d.types import CameraObservation, Observation
 
 CAMERAS = ["front", "left"]

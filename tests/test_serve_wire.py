@@ -6,8 +6,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from act3d import wire
-from act3d.sensors import FieldError, OutOfWorkspaceError
+from act3d.errors import FieldError, OutOfWorkspaceError
+from act3d.robot import wire
 from act3d.types import CameraObservation, Keypose, Observation
 
 

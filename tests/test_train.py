@@ -10,11 +10,15 @@ import torch
 from fixtures_train import tiny_config, write_demos
 
 from act3d import cli
-from act3d.checkpoint import latest_checkpoint, list_checkpoints
-from act3d.config import ConfigError, TrainConfig
 from act3d.model import Act3D
 from act3d.policy import Act3DPolicy
-from act3d.train import StepBatches, evaluate, learning_rate, prepare_data, sampling_groups, train
+from act3d.train.checkpoint import latest_checkpoint, list_checkpoints
+from act3d.train.config import ConfigError, TrainConfig
+from act3d.train.data import prepare_data
+from act3d.train.loop import train
+from act3d.train.optim import learning_rate
+from act3d.train.sampling import StepBatches, sampling_groups
+from act3d.train.validation import evaluate
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import torch
 from fixtures_train import tiny_config, write_demos
 from safetensors.torch import load_file
 
-from act3d.local_processes import train_in_processes
+from act3d.train.local_processes import train_in_processes
 
 TESTS = Path(__file__).resolve().parent
 
@@ -19,7 +19,7 @@ import os, sys
 import torch
 sys.path.insert(0, {tests!r})
 from fixtures_train import tiny_config
-from act3d.train import train
+from act3d.train.loop import train
 
 config = tiny_config({data!r}, {out!r}, "optim.steps=3", "checkpoint.every=3", "data.augment=true")
 result = train(config)

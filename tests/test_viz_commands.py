@@ -99,7 +99,7 @@ def test_act3d_data_viz_writes_beside_the_file_by_default(files, capsys):
 
 
 def test_demo_viewer_and_video_overlay_do_not_import_the_model():
-    code = ("import sys, act3d.viz.demo_viz, act3d.viz.project, act3d.viz.prediction, act3d.data.commands; "
+    code = ("import sys, act3d.viz.demo_viz, act3d.viz.project, act3d.viz.prediction, act3d.cli.data; "
             "bad = [m for m in sys.modules if m == 'torch' or m.startswith(('act3d.model', 'act3d.policy'))]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

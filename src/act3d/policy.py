@@ -3,8 +3,9 @@ server share.
 
 The policy turns an :class:`~act3d.types.Observation` (cameras of any resolution, depth in metres,
 intrinsics, extrinsics, instruction, proprioception) into the model's inputs (cameras in the model's
-order, resized to its resolution with intrinsics scaled to match, per-pixel world xyz lifted from
-depth) and the model's output into a :class:`~act3d.types.Keypose`.
+order, converted by :func:`act3d.views.view_tensors` as the training data are: resized to its resolution
+with intrinsics scaled to match, per-pixel world xyz lifted from depth) and the model's output into a
+:class:`~act3d.types.Keypose`.
 
 A checkpoint's ``config.extra`` records ``cameras`` (names, in order) and ``image_size`` ([H, W]).
 """
@@ -17,55 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from act3d import geometry
+from act3d.errors import ConfigError, ObservationError
 from act3d.model import Act3D, Act3DInputs
-from act3d.types import CameraObservation, Keypose, Observation
-
-
-class ObservationError(ValueError):
-    """An observation is malformed; the message names the field."""
-
-
-def resize_view(view: CameraObservation, size: tuple[int, int]) -> CameraObservation:
-    """Resize one RGB-D view to ``size`` (H, W): RGB bilinear, depth nearest (no mixed depths),
-    intrinsics scaled so every pixel keeps its ray."""
-    H, W = view.depth.shape
-    h, w = size
-    if (H, W) == (h, w):
-        return view
-    sx, sy = w / W, h / H
-    K = np.asarray(view.intrinsics, dtype=np.float64).copy()
-    # pixel centres at integers: u' + 0.5 = (u + 0.5) * s
-    K[0, 0] *= sx
-    K[1, 1] *= sy
-    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    rgb = torch.from_numpy(np.ascontiguousarray(view.rgb)).permute(2, 0, 1)[None].float()
-    rgb = F.interpolate(rgb, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
-    depth = torch.from_numpy(np.ascontiguousarray(view.depth, dtype=np.float32))[None, None]
-    depth = F.interpolate(depth, size=(h, w), mode="nearest")
-    return CameraObservation(
-        rgb=rgb[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy(),
-        depth=depth[0, 0].numpy(),
-        intrinsics=K,
-        extrinsics=np.asarray(view.extrinsics, dtype=np.float64),
-    )
-
-
-def check_view(name: str, view: CameraObservation) -> None:
-    """Raise :class:`ObservationError` naming the camera and field when a view is malformed."""
-    rgb, depth = np.asarray(view.rgb), np.asarray(view.depth)
-    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ObservationError(f"cameras[{name!r}].rgb: expected (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
-    if depth.shape != rgb.shape[:2]:
-        raise ObservationError(f"cameras[{name!r}].depth: shape {depth.shape} does not match rgb {rgb.shape[:2]}")
-    K = np.asarray(view.intrinsics)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ObservationError(f"cameras[{name!r}].intrinsics: expected a finite (3, 3) K with positive focals")
-    if not geometry.is_rigid_transform(view.extrinsics):
-        raise ObservationError(f"cameras[{name!r}].extrinsics: not a rigid (4, 4) camera-to-world transform")
+from act3d.types import Keypose, Observation
+from act3d.views import check_view, view_tensors
 
 
 class Act3DPolicy:
@@ -88,10 +46,10 @@ class Act3DPolicy:
         extra = model.config.extra
         self.cameras = list(cameras or extra.get("cameras") or [])
         if not self.cameras:
-            raise ValueError("cameras: not given and not recorded in the model config's extra['cameras']")
+            raise ConfigError("cameras: not given and not recorded in the model config's extra['cameras']")
         size = image_size or extra.get("image_size")
         if size is None:
-            raise ValueError("image_size: not given and not recorded in the model config's extra['image_size']")
+            raise ConfigError("image_size: not given and not recorded in the model config's extra['image_size']")
         self.image_size = (int(size[0]), int(size[1]))
         self.model = model.to(device).eval()
         self.device = torch.device(device)
@@ -119,12 +77,11 @@ class Act3DPolicy:
                     f"cameras: missing {missing} (model uses {self.cameras}, got {list(obs.cameras)})"
                 )
             for cam in self.cameras:
-                check_view(cam, obs.cameras[cam])
-                view = resize_view(obs.cameras[cam], self.image_size)
-                p, m = geometry.lift_depth(view.depth, view.intrinsics, view.extrinsics)
-                rgb.append(torch.from_numpy(np.ascontiguousarray(view.rgb)).permute(2, 0, 1).float() / 255.0)
-                xyz.append(torch.from_numpy(p).permute(2, 0, 1))
-                valid.append(torch.from_numpy(m))
+                view = check_view(obs.cameras[cam], f"cameras[{cam!r}]")
+                r, p, m = view_tensors(view, self.image_size)
+                rgb.append(r)
+                xyz.append(p)
+                valid.append(m)
             ee_position = np.asarray(obs.ee_position, dtype=np.float64)
             if ee_position.shape != (3,) or not np.all(np.isfinite(ee_position)):
                 raise ObservationError(f"ee_position: expected 3 finite numbers, got {ee_position}")

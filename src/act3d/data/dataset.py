@@ -28,6 +28,7 @@ from act3d.data.augment import AugmentConfig, augment_sample
 from act3d.data.schema import DataError
 from act3d.data.store import DemoReader
 from act3d.types import CameraObservation
+from act3d.views import view_tensors
 
 TENSOR_KEYS = (
     "rgb",
@@ -178,22 +179,21 @@ class KeyposeDataset(torch.utils.data.Dataset):
         return _merge(samples, torch.stack)
 
     def _frame(self, ep: _Episode, j: int, cam: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Stored frame ``j`` of one camera: rgb (3, H, W) uint8, xyz (3, H, W) float32 m, valid (H, W) bool.
-        With ``in_memory`` the stored arrays come from RAM after the first read (the lifting is redone)."""
+        """Stored frame ``j`` of one camera through :func:`act3d.views.view_tensors` (the policy's conversion):
+        rgb (3, H, W) float32 in [0, 1], xyz (3, H, W) float32 m, valid (H, W) bool. With ``in_memory`` the
+        stored arrays come from RAM after the first read (the lifting is redone)."""
         key = (ep.reader, ep.demo, j, cam)
         obs = self._frames.get(key) if self._frames is not None else None
         if obs is None:
             obs = self.readers[ep.reader][ep.demo].frame(cam, j)
             if self._frames is not None:
                 self._frames[key] = obs
-        p, m = geometry.lift_depth(obs.depth, obs.intrinsics, obs.extrinsics)
-        rgb = torch.from_numpy(np.ascontiguousarray(obs.rgb)).permute(2, 0, 1)
-        return rgb, torch.from_numpy(p).permute(2, 0, 1), torch.from_numpy(m)
+        return view_tensors(obs)
 
     def _sample(self, ep: _Episode, k: int, gen: torch.Generator) -> dict:
         j = int(ep.obs_frames[k])
         frames = [self._frame(ep, j, cam) for cam in self.cameras]
-        rgb = [f[0].float() / 255.0 for f in frames]
+        rgb = [f[0] for f in frames]
         xyz, valid = [f[1] for f in frames], [f[2] for f in frames]
         obs_step = 0 if k == 0 else int(ep.keyposes[k - 1])
         tgt = int(ep.keyposes[k])

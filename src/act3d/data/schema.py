@@ -17,13 +17,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from act3d import geometry
+from act3d.errors import DataError
 
 FORMAT_NAME = "act3d-demos"
 FORMAT_VERSION = 1
-
-
-class DataError(ValueError):
-    """Malformed or unreadable demonstration data; the message names the file / demo / field."""
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from torch import nn
 from torch.profiler import record_function
 
 from act3d.atomic import replace_directory, usual_modes
+from act3d.errors import InputError
 
 from .attention import Context, CrossAttentionStack
 from .backbones import build_backbone, build_open_clip_rn50
@@ -32,10 +33,6 @@ from .rope3d import Rotary3D
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
-
-
-class InputError(ValueError):
-    """A model input is malformed; the message names the input."""
 
 
 @dataclass

@@ -12,14 +12,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from act3d.errors import ConfigError
+
 BACKBONES = ("efficientnet_lite0", "clip_rn50", "none")
 LANGUAGE_ENCODERS = ("minilm", "clip", "none")
 POSITION_ENCODINGS = ("relative", "absolute")
 FINE_CONTEXTS = ("local_fine", "global_coarse")
-
-
-class ConfigError(ValueError):
-    """A configuration value is invalid; the message names the field."""
 
 
 @dataclass

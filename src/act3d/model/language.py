@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from act3d.errors import InputError
+
 from .backbones import FrozenEncoder
 from .config import ConfigError
 
@@ -34,12 +36,12 @@ class TextEncoder(FrozenEncoder):
     def encode(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """list of B strings -> tokens (B, L_max, D) float32 (zero padded), mask (B, L_max) bool."""
         if isinstance(instructions, str) or not isinstance(instructions, list | tuple):
-            raise ValueError("instructions: must be a list of strings, one per batch element")
+            raise InputError("instructions: must be a list of strings, one per batch element")
         if len(instructions) == 0:
-            raise ValueError("instructions: empty batch")
+            raise InputError("instructions: empty batch")
         for i, text in enumerate(instructions):
             if not isinstance(text, str) or not text.strip():
-                raise ValueError(f"instructions[{i}]={text!r}: must be a non-empty string")
+                raise InputError(f"instructions[{i}]={text!r}: must be a non-empty string")
         feats = []
         for text in instructions:
             if text not in self._cache:
@@ -109,7 +111,7 @@ def build_text_encoder(name: str, pretrained: bool, clip_model: nn.Module | None
         return None
     if name == "clip":
         if clip_model is None:
-            raise ValueError("language='clip' needs the open_clip model (build_open_clip_rn50)")
+            raise InputError("language='clip' needs the open_clip model (build_open_clip_rn50)")
         return ClipTextEncoder(clip_model)
     if name == "minilm":
         return MiniLMTextEncoder(pretrained=pretrained)

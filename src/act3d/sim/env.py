@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from act3d.errors import ConfigError
 from act3d.sim.cameras import DEFAULT_CAMERAS, CameraRenderer, CameraSpec, perturb_cameras, set_camera_pose
 from act3d.sim.controller import ControlConfig
 from act3d.sim.executor import ExecutionResult, KeyposeExecutor
@@ -69,7 +70,7 @@ class SimEnv:
         if variation is None:
             variation = int(rng.integers(self.num_variations))
         if not 0 <= variation < self.num_variations:
-            raise ValueError(f"variation must be in [0, {self.num_variations}) for {self.task_name}, got {variation}")
+            raise ConfigError(f"variation must be in [0, {self.num_variations}) for {self.task_name}, got {variation}")
         self.seed, self.variation = seed, variation
         if self.config.camera_noise > 0:
             specs = perturb_cameras(self.config.cameras, rng, self.config.camera_noise, self.config.camera_noise / 2)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from act3d.errors import ConfigError
 from act3d.geometry import quat_angle
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig
 from act3d.sim.failures import CATEGORIES, categorise, object_points
@@ -143,11 +144,11 @@ def evaluate(
     policy, of executing keyposes, and of reset + observations).
     """
     if not (hasattr(policy, "predict") or isinstance(policy, Callable)):
-        raise ValueError("policy must have predict(observation) or be a factory callable(env) -> policy")
+        raise ConfigError("policy must have predict(observation) or be a factory callable(env) -> policy")
     if episodes < 1 or max_keyposes < 1:
-        raise ValueError(f"episodes and max_keyposes must be >= 1, got {episodes} and {max_keyposes}")
+        raise ConfigError(f"episodes and max_keyposes must be >= 1, got {episodes} and {max_keyposes}")
     if video_dir is not None and not cameras:
-        raise ValueError("video_dir needs cameras=True")
+        raise ConfigError("video_dir needs cameras=True")
     jobs = []
     for t in tasks:
         n_var = len(get_task(t).variations)

@@ -16,11 +16,12 @@ import mink
 import mujoco
 import numpy as np
 
+from act3d.errors import Act3DError
 from act3d.geometry import quat_angle, quat_to_matrix, quat_xyzw_to_wxyz
 from act3d.sim.scene import HOME_QPOS, Scene
 
 
-class PlanningError(Exception):
+class PlanningError(Act3DError):
     """A target that cannot be reached or planned to; ``reason`` is a short machine-readable tag."""
 
     def __init__(self, reason: str, detail: str = ""):

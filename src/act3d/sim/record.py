@@ -18,6 +18,7 @@ import numpy as np
 
 from act3d.data.keyposes import KeyposeConfig, detect_keyposes
 from act3d.data.schema import CameraFrames, Demo
+from act3d.errors import ConfigError
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig, SimEnv
 from act3d.sim.tasks import get_task
 from act3d.sim.workers import run_jobs, worker_env
@@ -143,7 +144,7 @@ def episode_jobs(tasks: list[str], episodes: int, seed: int, render: bool = True
     for t in tasks:
         get_task(t)
     if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+        raise ConfigError(f"episodes must be >= 1, got {episodes}")
     return [(t, seed + i, i % len(get_task(t).variations), render) for t in tasks for i in range(episodes)]
 
 
@@ -158,7 +159,7 @@ def record_demos(
     from act3d.data.store import DemoWriter
 
     if seed < 0 or seed + episodes > EVAL_SEED_OFFSET:
-        raise ValueError(f"training seeds must lie in [0, {EVAL_SEED_OFFSET}); got seed={seed}, episodes={episodes}")
+        raise ConfigError(f"training seeds must lie in [0, {EVAL_SEED_OFFSET}); got seed={seed}, episodes={episodes}")
     config = config or EnvConfig()
     stats = {t: {"attempted": 0, "succeeded": 0, "failures": {}, "keypose_mismatches": 0} for t in tasks}
     with DemoWriter(out) as writer:

@@ -13,6 +13,7 @@ import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable, Iterator
 
+from act3d.errors import ConfigError
 from act3d.progress import progress_bar
 from act3d.sim.env import EnvConfig, SimEnv
 
@@ -52,7 +53,7 @@ def run_jobs(
     (spawned: EGL contexts do not survive a fork). ``shared_values`` must be picklable when
     ``workers > 1``."""
     if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+        raise ConfigError(f"workers must be >= 1, got {workers}")
     if workers == 1:
         _init(config, shared_values)
         results: Iterable = map(fn, jobs)

@@ -1,45 +1,18 @@
-"""Input checks for the visualisation entry points (numpy only: no model import). Each raises
-:class:`VizError` with a message naming the offending field."""
+"""Input checks for the visualisation entry points (numpy only: no model import). Views are checked by
+the one view validator (:mod:`act3d.views`, :class:`~act3d.errors.FieldError`); keyposes, ghost points and
+boxes raise :class:`~act3d.errors.VizError`. Every message names the offending field."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from act3d import geometry
-from act3d.types import CameraObservation, Keypose, Observation
+from act3d.errors import VizError
+from act3d.types import Keypose, Observation
+from act3d.views import check_camera, check_rgb, check_view
 
-
-class VizError(ValueError):
-    """Malformed input to a visualisation function; the message names the field."""
-
-
-def check_image(rgb, name: str = "rgb") -> np.ndarray:
-    """(H, W, 3) uint8 image, or :class:`VizError`."""
-    rgb = np.asarray(rgb)
-    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or min(rgb.shape[:2]) == 0:
-        raise VizError(f"{name}: expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
-    return rgb
-
-
-def check_camera(K, T_world_camera, name: str = "camera") -> tuple[np.ndarray, np.ndarray]:
-    """(K (3, 3), T_world_camera (4, 4)) as float64, or :class:`VizError`."""
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise VizError(f"{name}.intrinsics: expected a finite (3, 3) K with positive focals, got {K.tolist()}")
-    if not geometry.is_rigid_transform(T_world_camera):
-        raise VizError(f"{name}.extrinsics: not a rigid (4, 4) camera-to-world transform")
-    return K, np.asarray(T_world_camera, dtype=np.float64)
-
-
-def check_view(view: CameraObservation, name: str) -> None:
-    """One RGB-D view: image, matching depth, intrinsics, extrinsics."""
-    if not isinstance(view, CameraObservation):
-        raise VizError(f"{name}: expected a CameraObservation, got {type(view).__name__}")
-    rgb = check_image(view.rgb, f"{name}.rgb")
-    depth = np.asarray(view.depth)
-    if depth.shape != rgb.shape[:2]:
-        raise VizError(f"{name}.depth: shape {depth.shape} does not match rgb {rgb.shape[:2]}")
-    check_camera(view.intrinsics, view.extrinsics, name)
+__all__ = ["VizError", "check_bounds", "check_camera", "check_keypose", "check_observation", "check_position",
+           "check_rgb", "check_stages", "check_view"]
 
 
 def check_observation(obs: Observation, name: str = "observation") -> None:

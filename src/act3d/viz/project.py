@@ -19,7 +19,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from act3d import geometry
 from act3d.types import Keypose, Observation
-from act3d.viz.checks import VizError, check_camera, check_image, check_keypose, check_observation, check_position
+from act3d.viz.checks import VizError, check_camera, check_keypose, check_observation, check_position, check_rgb
 from act3d.viz.gripper import gripper_segments
 
 PREDICTED_COLOUR = (255, 140, 0)  # orange
@@ -107,7 +107,7 @@ def draw_markers(
     resolution. Markers behind the camera or outside the image are skipped. Returns
     (H * scale, W * scale, 3) uint8; with ``legend``, a band below the image lists the markers'
     labels (saying which are not in view), so the result is taller."""
-    rgb = check_image(rgb)
+    rgb = check_rgb(rgb)
     K, T = check_camera(K, T_world_camera)
     if not isinstance(scale, int) or scale < 1:
         raise VizError(f"scale: expected an integer >= 1, got {scale!r}")
@@ -188,5 +188,5 @@ def save_png(image: np.ndarray, path: str | Path) -> Path:
     """Write an (H, W, 3) uint8 image as PNG (parent folders created); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(check_image(image, str(path))).save(path)
+    Image.fromarray(check_rgb(image, str(path))).save(path)
     return path

@@ -12,6 +12,7 @@ import numpy as np
 import plotly.graph_objects as go
 
 from act3d import geometry
+from act3d.errors import ConfigError
 from act3d.types import CameraObservation, Keypose
 from act3d.viz.gripper import gripper_segments
 
@@ -40,7 +41,7 @@ def lift_views(
     must not hide the scene), then randomly subsampled to at most ``max_points`` (reproducible for
     a given ``seed``)."""
     if max_points < 1:
-        raise ValueError(f"max_points: expected >= 1, got {max_points}")
+        raise ConfigError(f"max_points: expected >= 1, got {max_points}")
     xyz, rgb = [np.zeros((0, 3))], [np.zeros((0, 3), np.uint8)]
     for view in views.values():
         p, valid = geometry.lift_depth(view.depth, view.intrinsics, view.extrinsics)

@@ -9,7 +9,7 @@
 
 A checkpoint is assembled in a hidden temporary folder beside its final name and renamed into place,
 so a reader sees a whole checkpoint or none. The learning rate is a pure function of the step
-(:func:`act3d.train.learning_rate`), so there is no scheduler state beyond ``training_step.json``.
+(:func:`act3d.train.optim.learning_rate`), so there is no scheduler state beyond ``training_step.json``.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from act3d.atomic import replace_directory, usual_modes
+from act3d.errors import ConfigError
 from act3d.model import Act3D
 from act3d.model.act3d import WEIGHTS_NAME
 
@@ -161,7 +162,7 @@ def load_checkpoint(
     frozen = ("backbone.", "text_encoder.") if model.config.backbone != "none" else ("text_encoder.",)
     missing = [k for k in missing if not k.startswith(frozen)]
     if missing or unexpected:
-        raise ValueError(f"{weights}: weights do not match the model (missing {missing[:5]}, "
+        raise ConfigError(f"{weights}: weights do not match the model (missing {missing[:5]}, "
                          f"unexpected {unexpected[:5]})")
     if optimizer is not None:
         optimizer.load_state_dict(

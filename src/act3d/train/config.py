@@ -198,7 +198,7 @@ def find_config(name_or_path: str | Path) -> Path:
     path = Path(name_or_path)
     if path.is_file():
         return path
-    folders = (Path.cwd() / "configs", Path(__file__).resolve().parent / "configs")
+    folders = (Path.cwd() / "configs", Path(__file__).resolve().parents[1] / "configs")  # act3d/configs
     for folder in folders:
         for suffix in (".json", ".toml"):
             candidate = folder / f"{name_or_path}{suffix}"

@@ -15,12 +15,13 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.frames import CloseCode
 from websockets.sync.client import ClientConnection, connect
 
-from act3d import wire
+from act3d.errors import Act3DError, ConfigError
+from act3d.robot import wire
 from act3d.types import Keypose, Observation
 
 
-class ServerError(RuntimeError):
-    """The server refused a request. ``code``: one of :data:`act3d.wire.ERROR_CODES`, ``unauthorized`` or
+class ServerError(Act3DError, RuntimeError):
+    """The server refused a request. ``code``: one of :data:`act3d.robot.wire.ERROR_CODES`, ``unauthorized`` or
     ``too_large``; ``field``: the offending request field (or None); ``message``: the server's words."""
 
     def __init__(self, code: str, field: str | None, message: str):
@@ -39,9 +40,9 @@ class PolicyClient:
     def __init__(self, url: str = "ws://127.0.0.1:8765", token: str | None = None, timeout: float = 60.0,
                  open_timeout: float = 10.0, depth_unit: str = "mm"):
         if depth_unit not in ("mm", "m"):
-            raise ValueError(f"depth_unit: expected 'mm' or 'm', got {depth_unit!r}")
+            raise ConfigError(f"depth_unit: expected 'mm' or 'm', got {depth_unit!r}")
         if not timeout > 0:
-            raise ValueError(f"timeout: expected seconds > 0, got {timeout}")
+            raise ConfigError(f"timeout: expected seconds > 0, got {timeout}")
         self.url, self.timeout, self.depth_unit = url, timeout, depth_unit
         headers = {"Authorization": f"Bearer {token}"} if token else None
         self._stack = ExitStack()  # websockets >= 17 wants connect() entered as a context manager
@@ -95,7 +96,7 @@ class PolicyClient:
         return keypose
 
     def predict_raw(self, request: dict[str, Any]) -> dict:
-        """Send a hand-built ``predict`` request (see :mod:`act3d.wire`) and return the raw response."""
+        """Send a hand-built ``predict`` request (see :mod:`act3d.robot.wire`) and return the raw response."""
         return self._call({**request, "type": "predict"})
 
     def close(self) -> None:

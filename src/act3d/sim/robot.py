@@ -1,4 +1,4 @@
-"""The simulator as a :class:`act3d.control_loop.Robot`, so the real-robot path (server, client, control loop)
+"""The simulator as a :class:`act3d.robot.control_loop.Robot`, so the real-robot path (server, client, control loop)
 runs end to end without hardware."""
 
 from __future__ import annotations

@@ -27,11 +27,16 @@ import msgpack
 import numpy as np
 
 from act3d import geometry
-from act3d.policy import ObservationError
-from act3d.sensors import DEPTH_UNITS, FieldError, OutOfWorkspaceError, depth_to_metres, depth_to_millimetres
+from act3d.errors import FieldError, ObservationError, OutOfWorkspaceError
+from act3d.robot.sensors import DEPTH_UNITS, depth_to_metres, depth_to_millimetres
 from act3d.types import CameraObservation, Keypose, Observation
+from act3d.views import check_view
 
 PROTOCOL_VERSION = 1
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+DEFAULT_MAX_SIZE = 64 * 2**20  # bytes: four 1280x720 RGB + uint16 depth views are ~18 MiB
+TOKEN_ENV = "ACT3D_TOKEN"  # environment variable holding the shared secret (a bearer token)
 REQUEST_TYPES = ("info", "predict")
 ERROR_CODES = ("bad_message", "bad_request", "out_of_workspace", "internal")
 #: dtypes an array on the wire may have (little-endian or byte-order free).
@@ -120,18 +125,9 @@ def _camera(name: str, cam: Any) -> CameraObservation:
     for key in ("rgb", "depth", "intrinsics", "extrinsics"):
         if not isinstance(cam[key], np.ndarray):
             raise FieldError(f"{field}.{key}", f"expected a numpy array, got {type(cam[key]).__name__}")
-    rgb = cam["rgb"]
-    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise FieldError(f"{field}.rgb", f"expected (H, W, 3) uint8, got {list(rgb.shape)} {rgb.dtype}")
     depth = depth_to_metres(cam["depth"], cam["depth_unit"], f"{field}.depth")
-    if depth.shape != rgb.shape[:2]:
-        raise FieldError(f"{field}.depth", f"shape {list(depth.shape)} does not match rgb {list(rgb.shape[:2])}")
     K, T = cam["intrinsics"].astype(np.float64), cam["extrinsics"].astype(np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise FieldError(f"{field}.intrinsics", f"expected a finite (3, 3) K with positive focals, got {K.tolist()}")
-    if not geometry.is_rigid_transform(T):
-        raise FieldError(f"{field}.extrinsics", "expected a finite rigid (4, 4) T_world_camera (rotation + [0 0 0 1])")
-    return CameraObservation(rgb=rgb, depth=depth, intrinsics=K, extrinsics=T)
+    return check_view(CameraObservation(rgb=cam["rgb"], depth=depth, intrinsics=K, extrinsics=T), field)
 
 
 def decode_request(msg: Any) -> dict:

@@ -6,7 +6,8 @@
    match is an error (never overwritten).
 2. train: the named config (``--config``, ``--set`` overrides, as ``act3d train``) into ``train/``,
    resuming when it already holds checkpoints (the config must then be the same, as for ``--resume``).
-3. evaluate: ``runs`` x ``episodes`` per task with :func:`act3d.evaluation.evaluate_checkpoint` into ``eval/``.
+3. evaluate: ``runs`` x ``episodes`` per task with
+   :func:`act3d.workflows.evaluation.evaluate_checkpoint` into ``eval/``.
 4. report: ``report.md`` (settings, wall time per phase, success table, failure categories) and
    ``benchmark.json`` (the same, machine-readable).
 """
@@ -14,17 +15,16 @@
 from __future__ import annotations
 
 import json
-import shlex
-import sys
 import time
 from pathlib import Path
 
 from act3d.atomic import write_text
+from act3d.errors import ConfigError
 
 DEMO_FILE, DEMO_RECORD = "demos.hdf5", "demos.json"
 
 
-def _duration(seconds: float) -> str:
+def format_duration(seconds: float) -> str:
     m, s = divmod(int(round(seconds)), 60)
     h, m = divmod(m, 60)
     return f"{h} h {m} min {s} s" if h else f"{m} min {s} s" if m else f"{s} s"
@@ -37,7 +37,7 @@ def _phase(n: int, text: str) -> float:
 
 def _done(n: int, start: float) -> float:
     seconds = time.time() - start
-    print(f"[{n}/4] done in {_duration(seconds)}", flush=True)
+    print(f"[{n}/4] done in {format_duration(seconds)}", flush=True)
     return round(seconds, 1)
 
 
@@ -63,16 +63,16 @@ def prepare_demos(folder: Path, tasks: list[str], demos: int, image_size: int, w
     if path.exists():
         record = json.loads(record_path.read_text()) if record_path.exists() else None
         if record is None:
-            raise ValueError(f"--out: {path} was not recorded by a finished `act3d benchmark` (no {DEMO_RECORD}); "
+            raise ConfigError(f"--out: {path} was not recorded by a finished `act3d benchmark` (no {DEMO_RECORD}); "
                              "remove it or choose another --out")
         asked = {k: record.get(k) for k in wanted}
         if asked != wanted:
             diff = ", ".join(f"{k} {asked[k]} (asked {wanted[k]})" for k in wanted if asked[k] != wanted[k])
-            raise ValueError(f"--out: {path} holds other demos: {diff}; remove it or choose another --out "
+            raise ConfigError(f"--out: {path} holds other demos: {diff}; remove it or choose another --out "
                              "(--tasks, --demos and the config's image size must match)")
         counts = demo_counts(path)
         if counts != record["counts"]:
-            raise ValueError(f"--out: {path} holds {counts}, but {DEMO_RECORD} recorded {record['counts']}; "
+            raise ConfigError(f"--out: {path} holds {counts}, but {DEMO_RECORD} recorded {record['counts']}; "
                              "remove both to record again")
         return {"path": str(path), "reused": True, "counts": counts, "record": None}
     partial = folder / "demos.partial.hdf5"
@@ -89,7 +89,7 @@ def prepare_demos(folder: Path, tasks: list[str], demos: int, image_size: int, w
 
 def _check(name: str, value: int, low: int = 1) -> None:
     if value < low:
-        raise ValueError(f"{name}: must be >= {low}, got {value}")
+        raise ConfigError(f"{name}: must be >= {low}, got {value}")
 
 
 def benchmark(
@@ -99,24 +99,24 @@ def benchmark(
 ) -> dict:
     """Demos -> training -> evaluation -> report (see the module docstring). Returns what
     ``benchmark.json`` holds: ``settings``, ``seconds`` per phase, ``demos``, ``checkpoint``, ``summary``."""
-    from act3d.checkpoint import latest_checkpoint
-    from act3d.config import load_train_config
-    from act3d.evaluation import evaluate_checkpoint
-    from act3d.local_processes import train_in_processes
+    from act3d.train.checkpoint import latest_checkpoint
+    from act3d.train.config import load_train_config
+    from act3d.train.local_processes import train_in_processes
+    from act3d.workflows.evaluation import evaluate_checkpoint
 
     for name, value in (("--demos", demos), ("--episodes", episodes), ("--runs", runs), ("--workers", workers),
                         ("--max-keyposes", max_keyposes), ("--procs", procs)):
         _check(name, value)
     _check("--seed", seed, 0)
     if not tasks:
-        raise ValueError("--tasks: no task given")
+        raise ConfigError("--tasks: no task given")
     out = Path(out)
     overrides = list(overrides or [])
     # every argument is checked before any work
     train_config = load_train_config(config, [f"output_dir={out / 'train'}",
                                               f'data.paths=["{out / DEMO_FILE}"]', *overrides])
     if train_config.data.image_size[0] != train_config.data.image_size[1]:
-        raise ValueError(f"--set data.image_size: the simulator renders square images, "
+        raise ConfigError(f"--set data.image_size: the simulator renders square images, "
                          f"got {train_config.data.image_size}")
     out.mkdir(parents=True, exist_ok=True)
     settings = {"command": command, "tasks": tasks, "demos": demos, "config": config, "overrides": overrides,
@@ -154,7 +154,7 @@ def benchmark(
 
 def markdown_report(result: dict) -> str:
     """report.md: settings, wall time per phase, the success table, failure categories and their definitions."""
-    from act3d.evaluation import category_definitions, failure_table, markdown_table
+    from act3d.workflows.evaluation import category_definitions, failure_table, markdown_table
 
     s, t = result["settings"], result["seconds"]
     demos = result["demos"]
@@ -175,43 +175,10 @@ def markdown_report(result: dict) -> str:
         f"at most {s['max_keyposes']} keyposes, early stop on repeated keyposes {early}, "
         f"{s['workers']} worker(s) |", "",
         "| phase | wall time |", "|---|---|",
-        f"| demos | {_duration(t['demos'])} |", f"| training | {_duration(t['train'])} |",
-        f"| evaluation | {_duration(t['eval'])} |", f"| **total** | **{_duration(t['total'])}** |", "",
+        f"| demos | {format_duration(t['demos'])} |", f"| training | {format_duration(t['train'])} |",
+        f"| evaluation | {format_duration(t['eval'])} |", f"| **total** | **{format_duration(t['total'])}** |", "",
         "## Success", "", markdown_table(result["summary"]),
         "## Failure categories (failed episodes, all runs)", "", failure_table(result["summary"]),
         category_definitions(),
     ]
     return "\n".join(lines) + "\n"
-
-
-def _run(args) -> int:
-    from act3d.sim.commands import parse_tasks
-
-    try:
-        tasks = list(dict.fromkeys(parse_tasks(args.tasks)))  # each task once
-    except ValueError as err:
-        raise ValueError(str(err) if str(err).startswith("--tasks") else f"--tasks: {err}") from None
-    command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None
-    result = benchmark(args.out, tasks, args.demos, args.config, args.set, args.episodes, args.runs, args.workers,
-                       args.seed, args.max_keyposes, command=command, procs=args.procs)
-    print((Path(args.out) / "report.md").read_text())
-    print(f"total {_duration(result['seconds']['total'])}; report: {Path(args.out) / 'report.md'}")
-    return 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser("benchmark", help="demos -> train -> evaluate -> report, repeatable (reuses demos, "
-                                                "resumes training)")
-    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (default)")
-    p.add_argument("--demos", type=int, default=100, help="expert demos per task (default 100)")
-    p.add_argument("--out", default="outputs/benchmark", help="output folder (default outputs/benchmark)")
-    p.add_argument("--config", default="cpu-quickstart", help="named training config or file (default cpu-quickstart)")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="training config overrides")
-    p.add_argument("--episodes", type=int, default=25, help="evaluation episodes per task per run (default 25)")
-    p.add_argument("--runs", type=int, default=3, help="evaluation runs (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
-    p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most (default 25)")
-    p.add_argument("--workers", type=int, default=2, help="worker processes for demos and evaluation (default 2)")
-    p.add_argument("--procs", type=int, default=1, help="training processes (act3d train --procs; optim.batch_size "
-                                                        "is per process; default 1)")
-    p.set_defaults(func=_run)

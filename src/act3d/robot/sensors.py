@@ -1,5 +1,6 @@
 """Real RGB-D sensors to :class:`~act3d.types.CameraObservation`: depth units, hand-eye extrinsics, cropping
-to the model's aspect ratio, and the check that a scene lies inside the workspace a model was trained on.
+to the model's aspect ratio (:func:`act3d.views.fit_view`), and the check that a scene lies inside the workspace
+a model was trained on.
 
 Conventions (as everywhere in act3d, see :mod:`act3d.geometry`): depth in metres along the camera z axis,
 0 / non-finite = invalid; intrinsics (3, 3) in pixels with pixel centres at integers; extrinsics (4, 4)
@@ -15,24 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from act3d import geometry
-from act3d.policy import ObservationError, check_view, resize_view
+from act3d.errors import FieldError, OutOfWorkspaceError
 from act3d.types import CameraObservation, Observation
+from act3d.views import check_view
 
 #: Depth units a sensor may deliver: uint16 millimetres (Azure Kinect, RealSense at 1 mm scale) or float metres.
 DEPTH_UNITS = ("mm", "m")
-
-
-class FieldError(ObservationError):
-    """An input is malformed or unusable. ``field`` names it (e.g. ``cameras['front'].depth``); the
-    message starts with it."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-
-
-class OutOfWorkspaceError(FieldError):
-    """The scene or the end effector lies outside the workspace box the model was trained on."""
 
 
 def depth_to_metres(depth: np.ndarray, unit: str, field: str = "depth") -> np.ndarray:
@@ -102,44 +91,7 @@ def camera_view(rgb: np.ndarray, depth: np.ndarray, intrinsics: np.ndarray, extr
         intrinsics=np.asarray(intrinsics, dtype=np.float64),
         extrinsics=np.asarray(extrinsics, dtype=np.float64),
     )
-    check_view(name, view)  # raises ObservationError "cameras['name'].<field>: ..."
-    return view
-
-
-def crop_view(view: CameraObservation, top: int, left: int, height: int, width: int) -> CameraObservation:
-    """Pixels [top, top + height) x [left, left + width); the principal point shifts with the crop."""
-    H, W = view.depth.shape
-    if not (0 <= top and 0 <= left and height > 0 and width > 0 and top + height <= H and left + width <= W):
-        raise FieldError("crop", f"box (top={top}, left={left}, height={height}, width={width}) outside {H}x{W}")
-    K = np.asarray(view.intrinsics, dtype=np.float64).copy()
-    K[0, 2] -= left
-    K[1, 2] -= top
-    return CameraObservation(
-        rgb=view.rgb[top:top + height, left:left + width],
-        depth=view.depth[top:top + height, left:left + width],
-        intrinsics=K,
-        extrinsics=view.extrinsics,
-    )
-
-
-def fit_view(view: CameraObservation, size: tuple[int, int], mode: str = "crop") -> CameraObservation:
-    """Bring a view of any resolution to ``size`` (H, W) with intrinsics to match.
-
-    ``"crop"``: centre-crop to the target aspect ratio, then resize (square pixels stay square).
-    ``"resize"``: resize directly (fx and fy scale differently when the aspect ratios differ).
-    """
-    if mode not in ("crop", "resize"):
-        raise FieldError("fit", f"expected 'crop' or 'resize', got {mode!r}")
-    if mode == "crop":
-        H, W = view.depth.shape
-        h, w = size
-        if H * w > W * h:  # too tall
-            ch = max(1, round(W * h / w))
-            view = crop_view(view, (H - ch) // 2, 0, ch, W)
-        elif H * w < W * h:  # too wide
-            cw = max(1, round(H * w / h))
-            view = crop_view(view, 0, (W - cw) // 2, H, cw)
-    return resize_view(view, size)
+    return check_view(view, field)  # FieldError "cameras['name'].<field>: ..."
 
 
 @dataclass(frozen=True)

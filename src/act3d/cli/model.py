@@ -14,8 +14,8 @@ CONFIG_HELP = "a named config (e.g. paper-multi-task) or a model / training conf
 
 
 def _load_config(name_or_path: str | None):
-    from act3d.config import find_config, read_config_file
     from act3d.model import Act3DConfig
+    from act3d.train.config import find_config, read_config_file
 
     if name_or_path is None:
         return Act3DConfig()

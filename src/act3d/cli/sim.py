@@ -5,23 +5,14 @@ from __future__ import annotations
 import importlib
 import json
 
-
-def parse_tasks(spec: str) -> list[str]:
-    from act3d.sim.tasks import TASKS, get_task
-
-    names = sorted(TASKS) if spec == "all" else [t.strip() for t in spec.split(",") if t.strip()]
-    if not names:
-        raise ValueError("--tasks: give task names separated by commas, or 'all'")
-    for n in names:
-        get_task(n)
-    return names
+from act3d.errors import ConfigError
 
 
 def _env_config(args):
     from act3d.sim.env import EnvConfig
 
     if args.image_size < 16:
-        raise ValueError(f"--image-size must be >= 16, got {args.image_size}")
+        raise ConfigError(f"--image-size must be >= 16, got {args.image_size}")
     return EnvConfig(image_size=args.image_size, camera_noise=getattr(args, "camera_noise", 0.0))
 
 
@@ -37,6 +28,7 @@ def _list(args) -> int:
 
 def _demos(args) -> int:
     from act3d.sim.record import record_demos
+    from act3d.sim.task_names import parse_tasks
 
     stats = record_demos(parse_tasks(args.tasks), args.episodes, args.out, args.seed, args.workers, _env_config(args))
     print(f"{'task':<26}{'ok':>5}{'tried':>7}{'rate':>8}{'keypose mismatch':>18}  failures")
@@ -54,13 +46,14 @@ def _load_policy(spec: str):
 
         return expert_factory
     if ":" not in spec:
-        raise ValueError(f"--policy must be 'expert' or 'package.module:attribute', got {spec!r}")
+        raise ConfigError(f"--policy must be 'expert' or 'package.module:attribute', got {spec!r}")
     module, attr = spec.split(":", 1)
     return getattr(importlib.import_module(module), attr)
 
 
 def _eval(args) -> int:
     from act3d.sim.evaluate import evaluate
+    from act3d.sim.task_names import parse_tasks
 
     policy = _load_policy(args.policy)
     res = evaluate(

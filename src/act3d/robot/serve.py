@@ -1,4 +1,4 @@
-"""``act3d serve CHECKPOINT``: an Act3D policy behind a WebSocket, msgpack messages (schema in :mod:`act3d.wire`).
+"""``act3d serve CHECKPOINT``: an Act3D policy behind a WebSocket, msgpack messages (schema in :mod:`act3d.robot.wire`).
 
 One model per process; connections are served by one thread each and inference is serialised by a lock, so
 several clients may connect at once. A malformed request gets an error response naming the field and the
@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import hmac
 import logging
-import os
-import signal
 import threading
 import time
 from dataclasses import asdict, replace
@@ -21,15 +19,14 @@ from http import HTTPStatus
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import Server, ServerConnection, serve
 
-from act3d import wire
+from act3d.errors import ConfigError, FieldError
 from act3d.policy import Act3DPolicy
-from act3d.sensors import FieldError, WorkspaceCheck, check_workspace, fit_view
+from act3d.robot import wire
+from act3d.robot.sensors import WorkspaceCheck, check_workspace
+from act3d.robot.wire import DEFAULT_HOST, DEFAULT_MAX_SIZE, DEFAULT_PORT
+from act3d.views import fit_view
 
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 8765
-DEFAULT_MAX_SIZE = 64 * 2**20  # bytes: four 1280x720 RGB + uint16 depth views are ~18 MiB
-TOKEN_ENV = "ACT3D_TOKEN"
-log = logging.getLogger("act3d.serve")
+log = logging.getLogger("act3d.robot.serve")
 
 
 def model_workspace(policy: Act3DPolicy, **limits) -> WorkspaceCheck:
@@ -43,18 +40,18 @@ class PolicyServer:
 
     token: shared secret clients send as ``Authorization: Bearer <token>`` (None = no authentication).
     max_size: largest accepted message in bytes. workspace: scene checks (None = none).
-    fit: how cameras of another aspect ratio reach the model's resolution (:func:`act3d.sensors.fit_view`).
+    fit: how cameras of another aspect ratio reach the model's resolution (:func:`act3d.views.fit_view`).
     """
 
     def __init__(self, policy: Act3DPolicy, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  token: str | None = None, max_size: int = DEFAULT_MAX_SIZE,
                  workspace: WorkspaceCheck | None = None, fit: str = "crop"):
         if fit not in ("crop", "resize"):
-            raise ValueError(f"fit: expected 'crop' or 'resize', got {fit!r}")
+            raise ConfigError(f"fit: expected 'crop' or 'resize', got {fit!r}")
         if max_size <= 0:
-            raise ValueError(f"max_size: expected a positive number of bytes, got {max_size}")
+            raise ConfigError(f"max_size: expected a positive number of bytes, got {max_size}")
         if token is not None and not token:
-            raise ValueError("token: empty (give None for no authentication)")
+            raise ConfigError("token: empty (give None for no authentication)")
         self.policy = policy
         self.host, self._port = host, port
         self.token = token
@@ -167,57 +164,3 @@ class PolicyServer:
             else:
                 log.info("request %r rejected: %s", request_id, err)
             return wire.pack(response)
-
-
-def _run(args) -> int:
-    import torch
-
-    from act3d.checkpoint import resolve_pretrained_model
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    logging.getLogger("websockets").setLevel(logging.WARNING)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    policy = Act3DPolicy.from_checkpoint(resolve_pretrained_model(args.checkpoint), device=args.device,
-                                         num_ghost_points=args.ghost_points)
-    workspace = None if args.no_workspace_check else model_workspace(
-        policy, ee_margin=args.ee_margin, min_inside_fraction=args.min_inside_fraction)
-    token = os.environ.get(TOKEN_ENV) or None
-    server = PolicyServer(policy, args.host, args.port, token=token, max_size=int(args.max_message_mb * 2**20),
-                          workspace=workspace, fit=args.fit).start()
-    if token is None and args.host not in ("127.0.0.1", "localhost", "::1"):
-        log.warning("listening on %s without a token: anyone who can reach it can drive the robot (set %s)",
-                    args.host, TOKEN_ENV)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM -> KeyboardInterrupt, as SIGINT
-    print(f"act3d serve: listening on {server.url} (cameras {policy.cameras}, image size {policy.image_size}, "
-          f"token {'required' if token else 'off'})", flush=True)
-    try:
-        server.serve_forever()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.shutdown()
-    print("act3d serve: stopped", flush=True)
-    return 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "serve", help="serve a checkpoint's policy over WebSocket (msgpack) to a robot",
-        epilog=f"Authentication: set {TOKEN_ENV} to a shared secret; clients send it as a bearer token.")
-    p.add_argument("checkpoint", help="pretrained_model folder, checkpoints/<step> folder, or training output folder")
-    p.add_argument("--host", default=DEFAULT_HOST, help="interface to listen on (0.0.0.0 = every interface)")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port (0 = any free port, printed)")
-    p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
-    p.add_argument("--ghost-points", type=int, default=None, help="inference ghost points (default: the config's)")
-    p.add_argument("--max-message-mb", type=float, default=DEFAULT_MAX_SIZE / 2**20,
-                   help="largest request accepted, MiB")
-    p.add_argument("--fit", choices=("crop", "resize"), default="crop",
-                   help="cameras of another aspect ratio: centre-crop then resize, or resize only")
-    p.add_argument("--ee-margin", type=float, default=WorkspaceCheck.ee_margin,
-                   help="metres the end effector may lie outside the model's workspace box")
-    p.add_argument("--min-inside-fraction", type=float, default=WorkspaceCheck.min_inside_fraction,
-                   help="least fraction of valid depth points that must lie inside the workspace box")
-    p.add_argument("--no-workspace-check", action="store_true", help="skip both workspace checks")
-    p.set_defaults(func=_run)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 
+from act3d.errors import ConfigError
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("train", help="train an Act3D model (checkpoints, TensorBoard, validation)")
@@ -27,15 +29,15 @@ def register(subparsers) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from act3d.config import load_train_config
-    from act3d.local_processes import train_in_processes
-    from act3d.train import resume_config
+    from act3d.train.config import load_train_config
+    from act3d.train.local_processes import train_in_processes
+    from act3d.train.loop import resume_config
 
     if args.config is None:
         if not args.resume:
-            raise ValueError("--config: required (a named config or a file) unless --resume")
+            raise ConfigError("--config: required (a named config or a file) unless --resume")
         if not args.out:
-            raise ValueError("--out: required with --resume and no --config (the run to continue)")
+            raise ConfigError("--out: required with --resume and no --config (the run to continue)")
         config = resume_config(args.out, args.overrides)
     else:
         config = load_train_config(args.config, args.overrides)

@@ -21,8 +21,10 @@ from torch import nn
 
 from act3d.data.dataset import KeyposeDataset
 from act3d.data.feature_cache import FeatureCacheStore, cache_key
+from act3d.errors import ConfigError
 from act3d.model import Act3DConfig
 from act3d.progress import progress_bar
+from act3d.views import rgb_tensor
 
 STORE_DTYPE = torch.float16
 
@@ -46,7 +48,7 @@ class BackboneFeatureCache:
     def __init__(self, dataset: KeyposeDataset, root: str | os.PathLike, config: Act3DConfig,
                  image_size: tuple[int, int], in_memory: bool = False):
         if dataset.keyposes_per_item is not None or dataset.augment is not None:
-            raise ValueError("BackboneFeatureCache: needs one keypose per item and no augmentation")
+            raise ConfigError("BackboneFeatureCache: needs one keypose per item and no augmentation")
         self.dataset = dataset
         self._entries: dict[tuple[int, str], dict[str, torch.Tensor]] | None = {} if in_memory else None
         ident = backbone_id(config)
@@ -77,10 +79,7 @@ class BackboneFeatureCache:
             def compute(name: str, reader=reader, names=names) -> dict[str, torch.Tensor]:
                 demo, j = names[name]
                 view = reader[demo]
-                rgb = torch.stack([
-                    torch.from_numpy(view.frame(cam, j).rgb.copy()).permute(2, 0, 1).float() / 255.0
-                    for cam in self.dataset.cameras
-                ])
+                rgb = torch.stack([rgb_tensor(view.frame(cam, j).rgb) for cam in self.dataset.cameras])
                 maps = backbone(rgb.to(device).contiguous(memory_format=torch.channels_last))
                 return {f"level{i}": m.to(STORE_DTYPE).contiguous() for i, m in enumerate(maps)}
 
@@ -90,13 +89,13 @@ class BackboneFeatureCache:
     def preload(self, indices: Iterable[int], progress: bool = True) -> None:
         """With ``in_memory``: read the entries of dataset items ``indices`` into RAM now."""
         if self._entries is None:
-            raise ValueError("BackboneFeatureCache.preload: needs in_memory=True")
+            raise ConfigError("BackboneFeatureCache.preload: needs in_memory=True")
         for index in progress_bar(list(indices), desc="loading feature cache", unit="entry", disable=not progress):
             self.features(index)
 
     def features(self, index: int) -> list[torch.Tensor]:
         """The cached maps of dataset item ``index``: list of (n_cam, C_i, h_i, w_i), float16 as stored
-        (callers convert once per batch, see ``act3d.train.batch_to_model``; callers must not modify them)."""
+        (callers convert once per batch, see ``act3d.train.data.batch_to_model``; callers must not modify them)."""
         r, _, _, name = self._entry(index)
         entry = self._entries.get((r, name)) if self._entries is not None else None
         if entry is None:

@@ -14,8 +14,8 @@ from __future__ import annotations
 import os
 import uuid
 
-from act3d.config import ConfigError, TrainConfig
-from act3d.train import TrainResult, train
+from act3d.train.config import ConfigError, TrainConfig
+from act3d.train.loop import TrainResult, train
 
 
 def _worker(config: dict, resume: bool, threads: int) -> TrainResult:
@@ -28,7 +28,7 @@ def _worker(config: dict, resume: bool, threads: int) -> TrainResult:
 
 
 def train_in_processes(config: TrainConfig, processes: int, resume: bool = False) -> TrainResult:
-    """:func:`act3d.train.train` in ``processes`` DDP processes on this machine; rank 0's result
+    """:func:`act3d.train.loop.train` in ``processes`` DDP processes on this machine; rank 0's result
     (``model`` is None: load ``result.checkpoint``). ``processes == 1`` trains in this process."""
     if processes < 1:
         raise ConfigError(f"--procs={processes}: must be >= 1")

@@ -30,12 +30,12 @@ def _count_demos(path: Path, tasks: list[str]) -> dict[str, int]:
 def quickstart(out: str | Path = "outputs/quickstart", tasks: list[str] | None = None, demos: int = 150,
                eval_episodes: int = 25, workers: int = 2, overrides: list[str] | None = None) -> dict:
     """Demos -> training -> evaluation. Returns timings (seconds) and the evaluation summary."""
-    from act3d.checkpoint import latest_checkpoint
-    from act3d.config import load_train_config
-    from act3d.evaluation import evaluate_checkpoint, markdown_table
     from act3d.sim.env import EnvConfig
     from act3d.sim.record import record_demos
-    from act3d.train import train
+    from act3d.train.checkpoint import latest_checkpoint
+    from act3d.train.config import load_train_config
+    from act3d.train.loop import train
+    from act3d.workflows.evaluation import evaluate_checkpoint, markdown_table
 
     tasks = list(tasks or DEFAULT_TASKS)
     out = Path(out)
@@ -77,21 +77,3 @@ def quickstart(out: str | Path = "outputs/quickstart", tasks: list[str] | None =
     print(f"timings: {json.dumps(timings)}")
     print(f"report: {out / 'eval' / 'report.md'}")
     return {"timings": timings, "summary": report["summary"]}
-
-
-def _run(args) -> int:
-    from act3d.sim.commands import parse_tasks
-
-    quickstart(args.out, parse_tasks(args.tasks), args.demos, args.episodes, args.workers, args.set)
-    return 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser("quickstart", help="demos -> train -> evaluate on a small task set (CPU, ~30 min)")
-    p.add_argument("--out", default="outputs/quickstart", help="output folder")
-    p.add_argument("--tasks", default=",".join(DEFAULT_TASKS), help="comma-separated task names")
-    p.add_argument("--demos", type=int, default=150, help="expert demos per task")
-    p.add_argument("--episodes", type=int, default=25, help="evaluation episodes per task")
-    p.add_argument("--workers", type=int, default=2, help="worker processes for demos and evaluation")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="training config overrides")
-    p.set_defaults(func=_run)

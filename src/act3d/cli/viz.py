@@ -52,8 +52,8 @@ def _sim_observation(policy, task: str, seed: int, variation: int | None):
 
 
 def _viz(args: argparse.Namespace) -> int:
-    from act3d.checkpoint import resolve_pretrained_model
     from act3d.data.store import DemoReader
+    from act3d.train.checkpoint import resolve_pretrained_model
     from act3d.viz.checks import VizError
     from act3d.viz.demo_sample import demo_sample
 

@@ -1,8 +1,8 @@
 """Drive a robot keypose by keypose: observe, ask the policy, (optionally) confirm, move, set the gripper.
 
 Any robot works that implements :class:`Robot`; the policy is anything with ``predict(Observation) ->
-Keypose``: a :class:`act3d.client.PolicyClient` talking to ``act3d serve``, or an in-process
-:class:`act3d.policy.Act3DPolicy`. The simulator's adapter is :class:`act3d.sim_robot.SimRobot`.
+Keypose``: a :class:`act3d.robot.client.PolicyClient` talking to ``act3d serve``, or an in-process
+:class:`act3d.policy.Act3DPolicy`. The simulator's adapter is :class:`act3d.sim.robot.SimRobot`.
 """
 
 from __future__ import annotations
@@ -14,9 +14,10 @@ from typing import Protocol
 
 import numpy as np
 
+from act3d.errors import ConfigError
 from act3d.types import Keypose, Observation
 
-log = logging.getLogger("act3d.control_loop")
+log = logging.getLogger("act3d.robot.control_loop")
 
 
 class Robot(Protocol):
@@ -71,7 +72,7 @@ def _check_bounds(bounds: tuple[Sequence[float], Sequence[float]] | None) -> tup
         return None
     lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
     if lo.shape != (3,) or hi.shape != (3,) or not np.all(lo < hi):
-        raise ValueError(f"bounds: expected (lower (3,), upper (3,)) metres with lower < upper, got {bounds}")
+        raise ConfigError(f"bounds: expected (lower (3,), upper (3,)) metres with lower < upper, got {bounds}")
     return lo, hi
 
 
@@ -88,9 +89,9 @@ def run_episode(robot: Robot, client: Predictor, instruction: str, max_keyposes:
     controller failure wants a person's look before the next motion.
     """
     if not isinstance(instruction, str) or not instruction.strip():
-        raise ValueError(f"instruction: expected a non-empty string, got {instruction!r}")
+        raise ConfigError(f"instruction: expected a non-empty string, got {instruction!r}")
     if not isinstance(max_keyposes, int) or max_keyposes < 1:
-        raise ValueError(f"max_keyposes: expected an integer >= 1, got {max_keyposes!r}")
+        raise ConfigError(f"max_keyposes: expected an integer >= 1, got {max_keyposes!r}")
     box = _check_bounds(bounds)
     result = EpisodeResult()
     for _ in range(max_keyposes):

@@ -17,8 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from act3d.atomic import write_text
-from act3d.checkpoint import resolve_pretrained_model
+from act3d.errors import ConfigError
 from act3d.policy import Act3DPolicy
+from act3d.train.checkpoint import resolve_pretrained_model
 
 
 @dataclass
@@ -150,7 +151,7 @@ def evaluate_checkpoint(
     from act3d.sim.evaluate import evaluate
 
     if runs < 1:
-        raise ValueError(f"runs must be >= 1, got {runs}")
+        raise ConfigError(f"runs must be >= 1, got {runs}")
     path = resolve_pretrained_model(checkpoint)
     model_config = Act3DConfig.load(path / "config.json")
     size = image_size or int(model_config.extra.get("image_size", [128])[0])
@@ -185,37 +186,3 @@ def evaluate_checkpoint(
                + category_definitions())
     bar_chart(summary, out / "success.png")
     return report
-
-
-def _run(args) -> int:
-    from act3d.sim.commands import parse_tasks
-
-    report = evaluate_checkpoint(
-        args.checkpoint, parse_tasks(args.tasks), args.out, episodes=args.episodes, runs=args.runs, seed=args.seed,
-        workers=args.workers, num_ghost_points=args.ghost_points, camera_noise=args.camera_noise, videos=args.videos,
-        image_size=args.image_size, max_keyposes=args.max_keyposes, stop_on_repeat=not args.no_early_stop,
-    )
-    print(markdown_table(report["summary"]))
-    print(failure_table(report["summary"]))
-    print(f"report: {Path(args.out) / 'report.md'}  results: {Path(args.out) / 'results.json'}  "
-          f"chart: {Path(args.out) / 'success.png'}")
-    return 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser("eval", help="evaluate a checkpoint in the simulation benchmark")
-    p.add_argument("checkpoint", help="pretrained_model folder, checkpoints/<step> folder, or training output folder")
-    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (see `act3d sim list`)")
-    p.add_argument("--episodes", type=int, default=25, help="episodes per task per run")
-    p.add_argument("--runs", type=int, default=1, help="repeated runs (mean and std are reported)")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds are disjoint from training)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes")
-    p.add_argument("--ghost-points", type=int, default=None, help="inference ghost points (default: the config's)")
-    p.add_argument("--camera-noise", type=float, default=0.0, help="random camera displacement std, metres")
-    p.add_argument("--image-size", type=int, default=None, help="render size (default: the checkpoint's)")
-    p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most")
-    p.add_argument("--no-early-stop", action="store_true",
-                   help="do not end an episode when the policy repeats a keypose that changed nothing")
-    p.add_argument("--videos", action="store_true", help="write a GIF per episode")
-    p.add_argument("--out", default="outputs/eval", help="output folder")
-    p.set_defaults(func=_run)

@@ -1,0 +1,38 @@
+"""``act3d benchmark``: demos -> train -> evaluate -> report (see :mod:`act3d.workflows.benchmark`)."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+
+def _run(args) -> int:
+    from act3d.sim.task_names import parse_tasks
+    from act3d.workflows.benchmark import benchmark, format_duration
+
+    tasks = list(dict.fromkeys(parse_tasks(args.tasks)))  # each task once
+    command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None
+    result = benchmark(args.out, tasks, args.demos, args.config, args.set, args.episodes, args.runs, args.workers,
+                       args.seed, args.max_keyposes, command=command, procs=args.procs)
+    print((Path(args.out) / "report.md").read_text())
+    print(f"total {format_duration(result['seconds']['total'])}; report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("benchmark", help="demos -> train -> evaluate -> report, repeatable (reuses demos, "
+                                                "resumes training)")
+    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (default)")
+    p.add_argument("--demos", type=int, default=100, help="expert demos per task (default 100)")
+    p.add_argument("--out", default="outputs/benchmark", help="output folder (default outputs/benchmark)")
+    p.add_argument("--config", default="cpu-quickstart", help="named training config or file (default cpu-quickstart)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="training config overrides")
+    p.add_argument("--episodes", type=int, default=25, help="evaluation episodes per task per run (default 25)")
+    p.add_argument("--runs", type=int, default=3, help="evaluation runs (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most (default 25)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes for demos and evaluation (default 2)")
+    p.add_argument("--procs", type=int, default=1, help="training processes (act3d train --procs; optim.batch_size "
+                                                        "is per process; default 1)")
+    p.set_defaults(func=_run)

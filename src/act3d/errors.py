@@ -1,0 +1,46 @@
+"""The errors act3d raises for wrong input, data or configuration. Each message starts with the field it
+names (``data.paths[0]='x.hdf5': no such file``, ``cameras['front'].depth: ...``).
+
+Every one derives from :class:`Act3DError`: the ``act3d`` command prints those as one line and exits with
+2; any other exception is a bug and keeps its traceback. They also derive from ``ValueError`` (as they
+always have), so ``except ValueError`` keeps working.
+"""
+
+from __future__ import annotations
+
+
+class Act3DError(Exception):
+    """Base class: a problem with what the user gave (input, data, config, a refused request)."""
+
+
+class ConfigError(Act3DError, ValueError):
+    """A configuration value is invalid; the message names the field."""
+
+
+class InputError(Act3DError, ValueError):
+    """A model input is malformed (shape, NaN / inf, all-invalid depth, ...); the message names the input."""
+
+
+class DataError(Act3DError, ValueError):
+    """Malformed or unreadable demonstration data; the message names the file / demo / field."""
+
+
+class ObservationError(Act3DError, ValueError):
+    """An observation is malformed; the message names the field."""
+
+
+class FieldError(ObservationError):
+    """An input is malformed or unusable. ``field`` names it (e.g. ``cameras['front'].depth``); the
+    message starts with it."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+class OutOfWorkspaceError(FieldError):
+    """The scene or the end effector lies outside the workspace box the model was trained on."""
+
+
+class VizError(Act3DError, ValueError):
+    """Malformed input to a visualisation function; the message names the field."""

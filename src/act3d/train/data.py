@@ -1,0 +1,123 @@
+"""What training reads: the data checked against the config, the deterministic train / validation split,
+the workspace bounds, and a collated batch turned into model inputs."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from act3d.data.augment import AugmentConfig
+from act3d.data.bounds import WorkspaceBounds, compute_bounds
+from act3d.data.dataset import KeyposeDataset
+from act3d.data.store import DemoReader
+from act3d.model import Act3D, Act3DInputs, Targets
+from act3d.train.config import ConfigError, TrainConfig
+
+
+@dataclass
+class TrainData:
+    """Datasets and the item indices used for training and validation (indices into each dataset)."""
+
+    train: KeyposeDataset
+    train_indices: list[int]
+    val: KeyposeDataset | None
+    val_indices: list[int]
+    bounds: WorkspaceBounds
+
+
+def _check_files(config: TrainConfig) -> None:
+    d = config.data
+    if not d.paths:
+        raise ConfigError("data.paths: no training demo file given")
+    H, W = d.image_size
+    for name in ("paths", "val_paths"):
+        for i, path in enumerate(getattr(d, name)):
+            if not Path(path).is_file():
+                raise ConfigError(f"data.{name}[{i}]={path!r}: no such file")
+            with DemoReader(path) as reader:
+                for view in reader:
+                    missing = [c for c in d.cameras if c not in view.cameras]
+                    if missing:
+                        raise ConfigError(f"data.cameras: {view.where} has no camera {missing} (has {view.cameras})")
+                    for cam in d.cameras:
+                        if view.image_size(cam) != (H, W):
+                            h, w = view.image_size(cam)
+                            raise ConfigError(
+                                f"data.image_size={[H, W]}: {view.where} camera {cam!r} images are {h}x{w} "
+                                f"(set data.image_size=[{h}, {w}] or re-import the data at {H}x{W})"
+                            )
+
+
+def _check_bounds(config: TrainConfig) -> WorkspaceBounds:
+    """Explicit model bounds must contain every training end-effector position."""
+    m = config.model
+    tight = compute_bounds(config.data.paths, margin=0.0)
+    lower, upper = np.array(m.workspace_lower), np.array(m.workspace_upper)
+    if np.any(tight.lower < lower):
+        raise ConfigError(f"model.workspace_lower={list(m.workspace_lower)}: excludes training positions down to "
+                          f"{tight.lower.round(4).tolist()} (or set data.auto_bounds=true)")
+    if np.any(tight.upper > upper):
+        raise ConfigError(f"model.workspace_upper={list(m.workspace_upper)}: excludes training positions up to "
+                          f"{tight.upper.round(4).tolist()} (or set data.auto_bounds=true)")
+    return WorkspaceBounds(lower, upper)
+
+
+def _held_out(global_demo: int, fraction: float) -> bool:
+    """Every 1/fraction-th demo (by index over all training files) is held out."""
+    return math.floor((global_demo + 1) * fraction) > math.floor(global_demo * fraction)
+
+
+def prepare_data(config: TrainConfig) -> TrainData:
+    """Check the data against ``config`` (raising :class:`ConfigError` naming the field), resolve the
+    workspace bounds into ``config.model`` (and cameras, image size into ``model.extra``), build the
+    datasets and the deterministic train / validation split. Mutates ``config``."""
+    config.validate()
+    _check_files(config)
+    d, m = config.data, config.model
+    if d.auto_bounds:
+        bounds = compute_bounds(d.paths, margin=d.bounds_margin)
+        m.workspace_lower = tuple(float(v) for v in bounds.lower)
+        m.workspace_upper = tuple(float(v) for v in bounds.upper)
+    else:
+        bounds = _check_bounds(config)
+    m.validate()
+    m.extra.update(cameras=list(d.cameras), image_size=list(d.image_size), workspace_bounds=bounds.to_dict())
+    augment = None
+    if d.augment:
+        center = tuple(float(v) for v in bounds.center) if d.max_yaw > 0 else None
+        augment = AugmentConfig(scale_range=tuple(d.scale_range), max_yaw=d.max_yaw, yaw_center=center)
+    train = KeyposeDataset(d.paths, d.cameras, augment, d.keyposes_per_item, config.seed, d.in_memory)
+    offsets = np.cumsum([0] + [len(r) for r in train.readers])
+    train_indices, val_indices, val = list(range(len(train))), [], None
+    if d.val_fraction > 0:
+        demo_of = [offsets[train.episodes[e].reader] + train.episodes[e].demo for e, _ in train.items]
+        val_indices = [i for i, g in enumerate(demo_of) if _held_out(int(g), d.val_fraction)]
+        train_indices = [i for i, g in enumerate(demo_of) if not _held_out(int(g), d.val_fraction)]
+        if not train_indices or not val_indices:
+            raise ConfigError(f"data.val_fraction={d.val_fraction}: leaves {len(train_indices)} training and "
+                              f"{len(val_indices)} validation samples from {offsets[-1]} demos")
+        val = train if augment is None else KeyposeDataset(d.paths, d.cameras, None, d.keyposes_per_item,
+                                                           config.seed, d.in_memory)
+    elif d.val_paths:
+        val = KeyposeDataset(d.val_paths, d.cameras, None, d.keyposes_per_item, config.seed, d.in_memory)
+        val_indices = list(range(len(val)))
+    return TrainData(train, train_indices, val, val_indices, bounds)
+
+
+def batch_to_model(model: Act3D, batch: dict, device: torch.device):
+    """A collated batch -> (Act3DInputs, Targets, backbone_features or None) on ``device``."""
+    tokens, mask = model.encode_instructions(batch["instruction"])
+    inputs = Act3DInputs(batch["rgb"], batch["xyz"], batch["valid"], batch["ee_position"], batch["ee_quat"],
+                         batch["gripper_open"], tokens, mask).to(device)
+    targets = Targets(*(batch[k].to(device) for k in ("target_position", "target_quat", "target_gripper_open",
+                                                      "target_ignore_collisions")))
+    features = batch.get("backbone_features")
+    if features is not None:
+        # float32 and channels_last like the backbone's own outputs (the fine-token gather is far faster so),
+        # in one copy per level
+        features = [f.flatten(0, 1).to(device, torch.float32, memory_format=torch.channels_last) for f in features]
+    return inputs, targets, features

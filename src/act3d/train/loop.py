@@ -1,0 +1,281 @@
+"""Act3D training: ``train(config) -> TrainResult`` (also behind ``act3d train`` and the quickstart).
+
+Protocol (the Act3D paper and its public code): AdamW (lr 1e-4, weight decay 5e-4 on weight matrices, none on biases and
+norms), optional linear warm-up then constant or cosine learning rate, gradient clipping, bf16
+autocast (config ``optim.bf16``), fine stages anchored on the true position.
+
+Reproducible and exactly resumable: model initialisation follows ``seed``; the sample order is a
+seeded permutation per epoch and batch ``s`` of rank ``r`` is a pure function of (seed, s, r); the
+dataset's own draws are functions of (seed, epoch, index); the ghost points of step ``s`` on rank
+``r`` come from a generator re-seeded with (seed, r, s); the learning rate is a function of ``s``.
+So N steps + ``resume`` + N steps gives the same losses and weights as 2N steps straight.
+
+Multi-GPU / multi-node: run under ``torchrun`` (DDP; NCCL on CUDA, gloo on CPU). ``optim.batch_size``
+is per process; each rank draws a disjoint share of every global batch.
+
+Before any work (model, cache, output folder) the data are checked: files exist, cameras and image
+size match, explicit workspace bounds contain every training position (:func:`prepare_data`).
+
+Logged (TensorBoard, ``<output_dir>/logs``; means over ``log.every`` steps and over ranks):
+``train/loss/<term>`` for every term of :func:`act3d_loss`, ``train/position_error_stage<s>`` (m;
+fine stages are centred on the true position in training, so theirs measure precision within the
+ball), ``train/rotation_error_deg``, ``train/gripper_accuracy``, ``train/lr``, ``train/samples_per_s``;
+every ``log.val_every`` steps and at the end ``val/*``: the same errors on held-out demos in
+evaluation mode (fine stages follow the predictions, the config's evaluation ghost-point count).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from torch.profiler import record_function
+from tqdm import tqdm
+
+from act3d.model import Act3D, act3d_loss
+from act3d.train.checkpoint import (
+    checkpoints_dir,
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    read_train_config,
+    save_checkpoint,
+)
+from act3d.train.config import ConfigError, TrainConfig, apply_overrides, config_differences
+from act3d.train.data import TrainData, batch_to_model, prepare_data
+from act3d.train.distributed import DistContext, check_replicas, mean_over_ranks, setup_distributed
+from act3d.train.features import BackboneFeatureCache
+from act3d.train.optim import build_optimizer, learning_rate, use_bf16
+from act3d.train.sampling import StepBatches, make_loader, sampling_groups, stream_seed
+from act3d.train.validation import error_floats, validate_and_log
+
+# fields that may change between a run and its resumption (everything else must match the checkpoint)
+RESUMABLE_CHANGES = ("optim.steps", "log.", "checkpoint.", "output_dir", "data.num_workers", "data.cache_dir",
+                     "data.in_memory")
+
+
+@dataclass
+class TrainResult:
+    """checkpoint: final checkpoint folder (``<out>/checkpoints/<step>``; its ``pretrained_model``
+    loads with ``Act3D.from_pretrained`` / ``Act3DPolicy.from_checkpoint``). step: optimizer steps done.
+    config: the resolved config (bounds, cameras, image size in ``model``). model: the trained model
+    (on the training device, train mode). losses: total loss of every
+    step this call ran (this rank). train_metrics / val_metrics: last logged averages (metres, degrees)."""
+
+    checkpoint: Path | None
+    step: int
+    config: TrainConfig
+    model: Act3D | None = None
+    losses: list[float] = field(default_factory=list)
+    train_metrics: dict[str, float] = field(default_factory=dict)
+    val_metrics: dict[str, float] = field(default_factory=dict)
+
+
+
+
+def resume_config(output_dir: str | os.PathLike, overrides: list[str] | None = None) -> TrainConfig:
+    """The train config saved in the latest checkpoint of ``output_dir``, with overrides applied."""
+    ckpt = latest_checkpoint(output_dir)
+    if ckpt is None:
+        raise FileNotFoundError(f"{checkpoints_dir(output_dir)}: no checkpoint to resume from")
+    raw = apply_overrides(read_train_config(ckpt), list(overrides or []))
+    raw["output_dir"] = str(output_dir)
+    config = TrainConfig.from_dict(raw)
+    config.validate()
+    return config
+
+
+def _check_resume(config: TrainConfig, resume: bool) -> Path | None:
+    out = Path(config.output_dir)
+    if not resume:
+        if list_checkpoints(out):
+            raise ConfigError(f"output_dir={str(out)!r}: already holds checkpoints; resume them (--resume) or "
+                              "choose another output folder (--out)")
+        return None
+    ckpt = latest_checkpoint(out)
+    if ckpt is None:
+        raise FileNotFoundError(f"{checkpoints_dir(out)}: no checkpoint to resume from")
+    saved = TrainConfig.from_dict(read_train_config(ckpt))
+    changed = [k for k in config_differences(saved, config) if not k.startswith(RESUMABLE_CHANGES)]
+    if changed:
+        raise ConfigError(f"resume: the config differs from the checkpoint's in {', '.join(changed)} "
+                          f"(only {', '.join(RESUMABLE_CHANGES)} may change)")
+    return ckpt
+
+
+def train(config: TrainConfig, resume: bool = False) -> TrainResult:
+    """Train (or, with ``resume``, continue from ``<output_dir>/checkpoints/last``) to ``optim.steps``.
+
+    Raises :class:`ConfigError` naming the field before any work when the config or data are wrong.
+    """
+    config = copy.deepcopy(config)
+    data = prepare_data(config)
+    ckpt = _check_resume(config, resume)
+    d = setup_distributed(config)
+    try:
+        return _run(config, data, ckpt, d)
+    finally:
+        if d.owns_group:
+            dist.destroy_process_group()
+
+
+@dataclass
+class Training:
+    """Everything one rank's loop needs: the model (and its DDP wrapper ``ddp``, or the model itself),
+    optimizer, first step, bf16 flag, (train, validation) feature caches and the batch loader."""
+
+    model: Act3D
+    ddp: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    start: int
+    bf16: bool
+    caches: tuple
+    loader: torch.utils.data.DataLoader
+
+
+def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext) -> Training:
+    """Model (seeded), optimizer (restored from ``ckpt``), feature caches (built) and the loader of steps
+    ``start`` .. ``optim.steps - 1``."""
+    torch.manual_seed(config.seed)
+    model = Act3D(config.model).to(d.device)
+    optimizer = build_optimizer(model, config)
+    start = load_checkpoint(ckpt, model, optimizer) if ckpt is not None else 0
+    caches = _build_caches(config, data, model, d)
+    if config.data.in_memory:
+        shared = data.val is data.train and d.main
+        data.train.preload(data.train_indices + (data.val_indices if shared else []), progress=d.main)
+        if data.val is not None and not shared and d.main:
+            data.val.preload(data.val_indices, progress=True)
+    # buffers never change in training (frozen encoders stay in eval mode): no need to broadcast them
+    ddp = model
+    if d.world > 1:
+        ids = [d.device.index] if d.device.type == "cuda" else None
+        ddp = DistributedDataParallel(model, device_ids=ids, broadcast_buffers=False)
+    batches = StepBatches(sampling_groups(data, config.data.sample_by), config.optim.batch_size, config.seed, start,
+                          config.optim.steps, d.rank, d.world)
+    loader = make_loader(data.train, caches[0], batches, config.data.num_workers)
+    return Training(model, ddp, optimizer, start, use_bf16(config.optim.bf16, d.device), caches, loader)
+
+
+def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext) -> TrainResult:
+    out = Path(config.output_dir)
+    t = build_training(config, data, ckpt, d)
+    model, optimizer, start, bf16, caches = t.model, t.optimizer, t.start, t.bf16, t.caches
+    total, log_every = config.optim.steps, config.log.every
+    generator = torch.Generator(device=d.device)
+
+    writer = None
+    if d.main:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(log_dir=str(out / "logs"))
+        tqdm.write(
+            f"act3d train: {len(data.train_indices)} training / {len(data.val_indices)} validation samples, "
+            f"{model.num_trainable_parameters():,} trainable parameters, {d.world} process(es) on {d.device}"
+            f"{', bf16' if bf16 else ''}\n  checkpoints -> {checkpoints_dir(out)}\n"
+            f"  TensorBoard -> {out / 'logs'} (tensorboard --logdir {out / 'logs'})"
+        )
+    result = TrainResult(checkpoint=ckpt, step=start, config=config, model=model)
+    sums: dict[str, float] = {}  # per-step values summed since the last log
+    count, seen, tick = 0, 0, time.perf_counter()
+    bar = tqdm(total=total, initial=start, unit="step", desc="train", disable=None if d.main else True)
+    model.train()
+    for step, batch in zip(range(start, total), t.loader, strict=True):
+        lr = learning_rate(step, config)
+        terms, output, targets = train_step(model, t.ddp, optimizer, batch, step, config, generator, d, bf16)
+        loss = float(terms["total"])
+        if not math.isfinite(loss):
+            raise FloatingPointError(f"step {step}: loss is {loss} ({ {k: float(v) for k, v in terms.items()} })")
+        result.losses.append(loss)
+        for k, v in {**{f"loss/{k}": float(v) for k, v in terms.items()}, **error_floats(output, targets)}.items():
+            sums[k] = sums.get(k, 0.0) + v
+        count, seen = count + 1, seen + targets.position.shape[0]
+        bar.update(1)
+        done = step + 1
+        if done % log_every == 0 or done == total:
+            means = mean_over_ranks({k: v / count for k, v in sums.items()}, d)
+            rate = seen * d.world / (time.perf_counter() - tick)
+            result.train_metrics = {**means, "samples_per_s": rate, "lr": lr}
+            if writer is not None:
+                for k, v in result.train_metrics.items():
+                    writer.add_scalar(f"train/{k}", v, done)
+                bar.set_postfix(loss=f"{means['loss/total']:.4f}", samples_s=f"{rate:.1f}")
+                if bar.disable:  # not a terminal (a log file, CI): a plain line instead of the bar
+                    print(f"step {done}/{total}: loss {means['loss/total']:.4f}, {rate:.1f} samples/s, lr {lr:.2e}",
+                          flush=True)
+            sums, count, seen, tick = {}, 0, 0, time.perf_counter()
+        if data.val is not None and (done % config.log.val_every == 0 or done == total):
+            result.val_metrics = validate_and_log(model, data, caches[1], config, d, bf16, writer, done)
+        if done % config.checkpoint.every == 0 or done == total:
+            check_replicas(model, d)
+            if d.main:
+                result.checkpoint = save_checkpoint(out, done, model, optimizer, config.to_dict(),
+                                                    config.checkpoint.keep_last)
+            if d.world > 1:
+                dist.barrier()
+        result.step = done
+    bar.close()
+    if writer is not None:
+        writer.close()
+    if d.main and start < total:
+        tqdm.write(f"act3d train: done, step {result.step}, final checkpoint {result.checkpoint}")
+    if start >= total:
+        result.checkpoint = latest_checkpoint(out)
+    return result
+
+
+def train_step(model: Act3D, ddp: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict, step: int,
+               config: TrainConfig, generator: torch.Generator, d: DistContext, bf16: bool):
+    """One optimizer step on a collated batch: -> (detached loss terms, model output, targets).
+    ``ddp`` is ``model`` or its DistributedDataParallel wrapper. Phases are labelled for
+    ``torch.profiler`` (``benchmarks/bench_train.py``): to_model, forward, loss, backward, optimizer."""
+    for group in optimizer.param_groups:
+        group["lr"] = learning_rate(step, config)
+    with record_function("to_model"):
+        inputs, targets, features = batch_to_model(model, batch, d.device)
+    generator.manual_seed(stream_seed(config.seed, d.rank, step))
+    with record_function("forward"), torch.autocast(d.device.type, dtype=torch.bfloat16, enabled=bf16):
+        output = ddp(inputs, target_position=targets.position, generator=generator, backbone_features=features)
+    with record_function("loss"):
+        terms = act3d_loss(output, targets, config.model)
+    with record_function("backward"):
+        optimizer.zero_grad(set_to_none=True)
+        terms["total"].backward()
+    with record_function("optimizer"):
+        if config.optim.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.trainable_parameters(), config.optim.grad_clip)
+        optimizer.step()
+    return {k: v.detach() for k, v in terms.items()}, output, targets
+
+
+def _build_caches(config: TrainConfig, data: TrainData, model: Act3D, d: DistContext):
+    """(train cache, validation cache), both None unless ``data.feature_cache``; rank 0 computes."""
+    if not config.data.feature_cache:
+        return None, None
+    root = Path(config.data.cache_dir or Path(config.output_dir) / "feature_cache")
+    train_cache = BackboneFeatureCache(data.train, root, config.model, config.data.image_size, config.data.in_memory)
+    val_cache = None
+    if data.val is data.train:
+        val_cache = train_cache
+    elif data.val is not None:
+        val_cache = BackboneFeatureCache(data.val, root, config.model, config.data.image_size, config.data.in_memory)
+    if d.main:
+        everything = data.train_indices + (data.val_indices if val_cache is train_cache else [])
+        train_cache.build(model.backbone, everything, d.device, progress=True)
+        if val_cache is not None and val_cache is not train_cache:
+            val_cache.build(model.backbone, data.val_indices, d.device, progress=True)
+    if d.world > 1:
+        dist.barrier()
+    if config.data.in_memory:  # every rank holds its own copy: each draws from every item over an epoch
+        shared = val_cache is train_cache and d.main
+        train_cache.preload(data.train_indices + (data.val_indices if shared else []), progress=d.main)
+        if val_cache is not None and not shared and d.main:
+            val_cache.preload(data.val_indices, progress=True)
+    return train_cache, val_cache

@@ -1,0 +1,75 @@
+"""Offline metrics on held-out demos (eval mode, evaluation ghost points), logged during training."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from act3d.data.dataset import KeyposeDataset
+from act3d.model import Act3D, Targets, prediction_errors
+from act3d.model.losses import WITHIN_2CM
+from act3d.train.config import TrainConfig
+from act3d.train.data import TrainData, batch_to_model
+from act3d.train.distributed import DistContext
+from act3d.train.features import BackboneFeatureCache
+from act3d.train.sampling import make_loader
+
+
+@torch.no_grad()
+def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batch_size: int, device: torch.device,
+             bf16: bool = False, seed: int = 0, cache: BackboneFeatureCache | None = None) -> dict[str, float]:
+    """Offline metrics on dataset items ``indices`` (eval mode, the config's evaluation ghost points):
+    position_error (m, final and per stage), position_within_2cm, rotation_error_deg, gripper_accuracy,
+    collision_accuracy (fractions), averaged over samples; and per task ``<task>/position_error``,
+    ``<task>/position_within_2cm`` (the mean error hides a task whose keyposes land on the wrong object)."""
+    was_training = model.training
+    model.eval()
+    generator = torch.Generator(device=device).manual_seed(seed)
+    chunks = [[(0, i) for i in indices[s:s + batch_size]] for s in range(0, len(indices), batch_size)]
+    totals: dict[str, float] = {}
+    per_task: dict[str, list[float]] = {}
+    count = 0
+    for batch in make_loader(dataset, cache, chunks, 0):
+        inputs, targets, features = batch_to_model(model, batch, device)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            out = model(inputs, generator=generator, backbone_features=features)
+        n = targets.position.shape[0]
+        for k, v in error_floats(out, targets).items():
+            totals[k] = totals.get(k, 0.0) + v * n
+        count += n
+        for task, error in zip(batch["task"], (out.position - targets.position).norm(dim=-1).tolist(), strict=True):
+            per_task.setdefault(task, []).append(error)
+    model.train(was_training)
+    metrics = {k: v / count for k, v in totals.items()}
+    for task, errors in sorted(per_task.items()):
+        metrics[f"{task}/position_error"] = float(np.mean(errors))
+        metrics[f"{task}/position_within_2cm"] = float(np.mean(np.array(errors) < WITHIN_2CM))
+    return metrics
+
+
+def error_floats(output, targets: Targets) -> dict[str, float]:
+    """:func:`prediction_errors` as floats, the rotation error in degrees."""
+    errors = {k: float(v) for k, v in prediction_errors(output, targets).items()}
+    errors["rotation_error_deg"] = math.degrees(errors.pop("rotation_error"))
+    return errors
+
+
+def validate_and_log(model, data: TrainData, cache, config: TrainConfig, d: DistContext, bf16, writer,
+                     step) -> dict[str, float]:
+    """Validation on rank 0 (the other ranks wait at the next collective)."""
+    if not d.main:
+        return {}
+    metrics = evaluate(model, data.val, data.val_indices, config.optim.batch_size, d.device, bf16, config.seed, cache)
+    for k, v in metrics.items():
+        writer.add_scalar(f"val/{k}", v, step)
+    tasks = sorted(k.split("/")[0] for k in metrics if k.endswith("/position_within_2cm"))
+    by_task = ", ".join(f"{t} {metrics[f'{t}/position_within_2cm'] * 100:.0f}%" for t in tasks)
+    tqdm.write(f"step {step} validation: position error {metrics['position_error'] * 100:.2f} cm "
+               f"(within 2 cm: {metrics['position_within_2cm'] * 100:.0f}%; {by_task}), "
+               f"rotation error {metrics['rotation_error_deg']:.1f} deg, "
+               f"gripper accuracy {metrics['gripper_accuracy'] * 100:.0f}%")
+    return metrics
