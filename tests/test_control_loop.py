@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from test_serve import serve_subprocess, tiny_model
+from fixtures_models import serve_subprocess, tiny_model
 
 from act3d.robot.control_loop import run_episode
 from act3d.types import CameraObservation, Keypose, Observation

@@ -3,26 +3,18 @@ keeps serving, authentication, message size limits, concurrent clients, clean sh
 
 from __future__ import annotations
 
-import os
-import re
-import select
 import signal
-import subprocess
-import sys
 import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 from fixtures_data import camera, render
+from fixtures_models import serve_subprocess, tiny_model
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from act3d.model import Act3D, Act3DConfig
 from act3d.policy import Act3DPolicy
 from act3d.robot import wire
 from act3d.robot.client import PolicyClient, ServerError
@@ -31,39 +23,6 @@ from act3d.robot.serve import PolicyServer, model_workspace
 from act3d.types import CameraObservation, Observation
 
 CAMERAS = ["front", "left"]
-
-
-def tiny_model(cameras: list[str], size: int) -> Act3D:
-    """An untrained CPU-sized model (no image backbone, 300 ghost points)."""
-    cfg = Act3DConfig(backbone="none", language="minilm", embedding_dim=24, num_heads=2, num_ghost_points_eval=300,
-                      workspace_lower=(-0.3, -0.5, -0.2), workspace_upper=(0.9, 0.5, 0.6),
-                      extra={"cameras": cameras, "image_size": [size, size]})
-    return Act3D(cfg)
-
-
-@contextmanager
-def serve_subprocess(checkpoint: Path, token: str | None = None, timeout: float = 90.0):
-    """``act3d serve CHECKPOINT --port 0`` in another process; yields (process, url) once it listens,
-    kills it on the way out if still running."""
-    env = {**os.environ, "ACT3D_TOKEN": token or ""}
-    proc = subprocess.Popen([sys.executable, "-m", "act3d.cli", "serve", str(checkpoint), "--port", "0",
-                             "--threads", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        deadline, seen, url = time.monotonic() + timeout, "", None
-        while url is None and time.monotonic() < deadline and proc.poll() is None:
-            if select.select([proc.stdout], [], [], 0.5)[0]:
-                line = proc.stdout.readline()
-                seen += line
-                match = re.search(r"listening on (ws://127\.0\.0\.1:\d+)", line)
-                url = match.group(1) if match else None
-        if url is None:
-            proc.kill()
-            raise AssertionError(f"act3d serve did not start within {timeout} s: {seen}{proc.stderr.read()}")
-        yield proc, url
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
 
 
 @pytest.fixture(scope="module")

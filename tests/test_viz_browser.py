@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fixtures_data import make_demo
+from fixtures_models import CAMS, tiny_checkpoint
 from PIL import Image
-from test_viz_commands import CAMS, tiny_checkpoint
 
 from act3d.data.store import DemoReader, DemoWriter
 from act3d.viz.demo_sample import demo_sample

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 from fixtures_data import make_demo
+from fixtures_models import CAMS, tiny_checkpoint
 from PIL import Image
 
 from act3d import geometry
@@ -15,16 +16,6 @@ from act3d.data.dataset import KeyposeDataset
 from act3d.data.store import DemoReader, DemoWriter
 from act3d.model import Act3D, Act3DConfig
 from act3d.viz.demo_sample import demo_sample
-
-CAMS = ["front", "left"]
-
-
-def tiny_checkpoint(directory):
-    """A tiny untrained Act3D saved as ``directory`` (config.json + model.safetensors)."""
-    cfg = Act3DConfig(backbone="none", language="minilm", embedding_dim=24, num_heads=2, num_ghost_points_eval=300,
-                      workspace_lower=(0.0, -0.4, 0.0), workspace_upper=(1.0, 0.5, 0.6),
-                      extra={"cameras": CAMS, "image_size": [64, 64]})
-    return Act3D(cfg).save_pretrained(directory)
 
 
 @pytest.fixture(scope="module")

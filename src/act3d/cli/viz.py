@@ -57,6 +57,10 @@ def _viz(args: argparse.Namespace) -> int:
     from act3d.viz.checks import VizError
     from act3d.viz.demo_sample import demo_sample
 
+    if args.sim:
+        from act3d.sim.task_names import parse_tasks
+
+        parse_tasks(args.sim, "--sim")
     if args.max_points < 1:
         raise VizError(f"--max-points: expected >= 1, got {args.max_points}")
     try:

@@ -5,16 +5,17 @@ from __future__ import annotations
 from act3d.errors import ConfigError
 
 
-def parse_tasks(spec: str) -> list[str]:
-    """``"all"`` -> every task, sorted; ``"a,b"`` -> ["a", "b"] (unknown names raise, naming the known ones)."""
+def parse_tasks(spec: str, field: str = "--tasks") -> list[str]:
+    """``"all"`` -> every task, sorted; ``"a,b"`` -> ["a", "b"]. An unknown name raises
+    :class:`~act3d.errors.ConfigError` naming ``field`` and the known tasks."""
     from act3d.sim.tasks import TASKS, get_task
 
     names = sorted(TASKS) if spec == "all" else [t.strip() for t in spec.split(",") if t.strip()]
     if not names:
-        raise ConfigError("--tasks: give task names separated by commas, or 'all'")
+        raise ConfigError(f"{field}: give task names separated by commas, or 'all'")
     for n in names:
         try:
             get_task(n)
         except ValueError as err:  # the registry's own error lists the valid names
-            raise ConfigError(f"--tasks: {err}") from None
+            raise ConfigError(f"{field}: {err}") from None
     return names
