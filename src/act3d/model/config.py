@@ -117,10 +117,6 @@ class Act3DConfig:
         if self.target_temperature <= 0 or self.position_scale <= 0 or self.rope_base <= 1:
             raise ConfigError("target_temperature, position_scale must be > 0 and rope_base > 1")
 
-    def ghost_points_per_stage(self, training: bool) -> int:
-        total = self.num_ghost_points_train if training else self.num_ghost_points_eval
-        return total // self.num_stages
-
     # --- serialisation ---
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

@@ -9,7 +9,7 @@
 - :mod:`act3d.viz.prediction`  run a policy on one observation and write the page + one PNG per camera
 - :mod:`act3d.viz.demo_sample` (Observation, ground-truth Keypose) pairs from a demo file
 - :mod:`act3d.viz.demo_viz`    ``act3d data viz``: a demo's keypose path and image strip (no model)
-- :mod:`act3d.cli.viz`    ``act3d viz``
 
-Submodules are imported explicitly, so importing this package stays cheap (no torch, no plotly).
+The ``act3d viz`` command is :mod:`act3d.cli.viz`. Submodules are imported explicitly, so importing this
+package stays cheap (no torch, no plotly).
 """
