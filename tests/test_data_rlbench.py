@@ -11,7 +11,7 @@ from fixtures_data import BOX_CENTER, BOX_HALF, BOX_HEIGHT, RED, camera, make_de
 from PIL import Image
 
 from act3d import geometry
-from act3d.data import commands
+from act3d.cli import data as commands
 from act3d.data.rlbench import DEPTH_SCALE, import_rlbench, load_episode
 from act3d.data.schema import DataError
 from act3d.data.store import DemoReader, validate_file

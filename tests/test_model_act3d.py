@@ -336,3 +336,47 @@ def test_clip_backbone_and_text_share_one_model():
     assert tokens.shape[-1] == 1024 and 5 < mask.sum() < 20
     assert all(not p.requires_grad for p in model.backbone.parameters())
     assert model.num_trainable_parameters() < 600_000
+
+
+def _same_weights(config_a: Act3DConfig, **switch) -> tuple[Act3D, Act3D]:
+    """Two models with the same weights, the second with ``switch`` applied (missing heads stay random)."""
+    torch.manual_seed(0)
+    a = Act3D(config_a)
+    b = Act3D(Act3DConfig.from_dict({**config_a.to_dict(), **switch}))
+    b.load_state_dict(a.state_dict(), strict=False)
+    return a, b
+
+
+def test_regress_offset_adds_the_regressed_offset_to_the_selected_point():
+    plain, offset = _same_weights(small_config(), regress_offset=True)
+    x, y = run(plain, random_inputs()), run(offset, random_inputs())
+    for s, t in zip(x.stages, y.stages, strict=True):  # the ghost-point search is unchanged
+        assert torch.equal(s.selected, t.selected)
+    assert x.offset is None and y.offset is not None and float(y.offset.abs().min()) > 0
+    assert torch.allclose(y.position, x.position + y.offset) and not torch.equal(y.position, x.position)
+
+
+def test_fine_context_global_coarse_changes_what_fine_stages_attend_to():
+    local, coarse = _same_weights(small_config(), fine_context="global_coarse")
+    x, y = run(local, random_inputs()), run(coarse, random_inputs())
+    assert torch.equal(x.stages[0].scores, y.stages[0].scores)  # stage 0 attends to the coarse tokens in both
+    assert not torch.allclose(x.stages[1].scores, y.stages[1].scores)
+
+
+def test_num_fine_tokens_changes_the_fine_context():
+    default, few = _same_weights(small_config(), num_fine_tokens=3)
+    x, y = run(default, random_inputs()), run(few, random_inputs())
+    assert torch.equal(x.stages[0].scores, y.stages[0].scores)
+    assert not torch.allclose(x.stages[1].scores, y.stages[1].scores)
+
+
+def test_anchor_to_ground_truth_false_anchors_training_on_the_prediction():
+    truth, predicted = _same_weights(small_config(), anchor_to_ground_truth=False)
+    target = torch.tensor([[0.1, 0.0, 0.3], [-0.1, 0.1, 0.2]])
+    for model in (truth, predicted):
+        model.train()
+    g = torch.Generator().manual_seed(0)
+    x = truth(random_inputs(), target_position=target, generator=g)
+    y = predicted(random_inputs(), target_position=target, generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(x.stages[1].anchor, target)
+    assert torch.allclose(y.stages[1].anchor, y.stages[0].selected) and not torch.allclose(y.stages[1].anchor, target)

@@ -101,7 +101,12 @@ def test_ignore_collisions_lets_the_gripper_touch(wall_scene):
     ex.planner.prepare(False, None)
     assert not ex.planner.valid(ex.planner.ik(touching, top_down_quat(np.pi / 2), wall_scene.arm_q()))
     res = ex.execute(Keypose(touching, top_down_quat(np.pi / 2), False, ignore_collisions=True))
-    assert res.reason != "goal_in_collision"
+    # it gets there (contact with the wall may push the fingertips back by a few mm: 4.1 mm measured)
+    assert res.success and res.reason is None and res.planner == "line" and res.position_error < 0.01
+    ex = _executor(wall_scene)
+    assert ex.execute(Keypose(above, top_down_quat(np.pi / 2), False)).success
+    refused = ex.execute(Keypose(touching, top_down_quat(np.pi / 2), False))  # the same target, no flag
+    assert not refused.success and refused.reason == "goal_in_collision" and refused.control_steps == 0
 
 
 @pytest.mark.parametrize("pos,reason", [((1.6, 0.0, 0.2), "ik_failed"), ((0.5, 0.0, TABLE_TOP_Z - 0.05), None)])
