@@ -1,5 +1,6 @@
 """Stack N blocks (variation: N = 2 or 3) on the block of a named colour. Blocks lie at random yaw;
-each placed block is aligned with the base. 8 keyposes per moved block."""
+each placed block is aligned with the base; the expert moves the blocks nearest the base first.
+8 keyposes per moved block."""
 
 from __future__ import annotations
 
@@ -51,8 +52,12 @@ class StackBlocks(Task):
         base, base_quat = scene.body_pose("block0")
         place_yaw = grasp_yaw(yaw_of(base_quat))
         out = []
-        for k in range(1, self.n):
-            pos, quat = scene.body_pose(f"block{k}")
+        # blocks are moved nearest-to-the-base first: an order the policy can see (an index order would
+        # be a random choice among identical-looking candidates, which no policy can learn)
+        poses = {i: scene.body_pose(f"block{i}") for i in range(1, N_BLOCKS)}
+        order = sorted(poses, key=lambda i: float(np.linalg.norm((poses[i][0] - base)[:2])))
+        for k, i in enumerate(order[: self.n - 1], start=1):
+            pos, quat = poses[i]
             out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=0.12 + 2 * HALF * k)
             target = base + [0, 0, 2 * HALF * k + 0.004]
             out += place_keyposes(target, place_yaw, approach=0.06, retreat=0.06)
