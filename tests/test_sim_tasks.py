@@ -97,3 +97,37 @@ def test_camera_noise_moves_the_viewpoints_per_episode():
     poses = [env.reset(seed).cameras["front"].extrinsics for seed in (0, 0, 1)]
     assert np.allclose(poses[0], poses[1]) and not np.allclose(poses[0], poses[2])
     assert np.allclose(env.observe().cameras["wrist"].extrinsics[:3, 3], env.scene.ee_pose()[0], atol=0.15)
+
+
+def test_stack_blocks_expert_moves_the_blocks_nearest_the_base_first():
+    """The expert's pick order is one a policy can see: nearest the named base block first."""
+    env = SimEnv("stack_blocks")
+    for seed in range(6):
+        env.reset(seed, variation=1, cameras=False)  # stack of 3: two blocks moved
+        base = env.scene.body_pose("block0")[0]
+        others = [env.scene.body_pose(f"block{i}")[0] for i in range(1, 4)]
+        by_distance = sorted(others, key=lambda p: np.linalg.norm((p - base)[:2]))
+        plan = env.task.expert(env.scene)
+        picks = [plan[1].position, plan[9].position]  # the grasp keypose of each pick (4 pick + 4 place)
+        for pick, block in zip(picks, by_distance[:2], strict=True):
+            assert np.linalg.norm((pick - block)[:2]) < 1e-6, (seed, pick, block)
+
+
+def test_put_nut_on_peg_expert_places_with_one_orientation_at_a_fixed_offset():
+    """The nut is turned while carried, so every episode's placing keyposes share one gripper
+    orientation and one offset from the peg (the handle along -x), whatever the nut's random yaw."""
+    from act3d.geometry import quat_angle
+    from act3d.sim.tasks.put_nut_on_peg import HANDLE, OUTER
+
+    env = SimEnv("put_nut_on_peg")
+    grasp_quats, place_quats = [], []
+    for seed in range(8):
+        env.reset(seed, variation=seed % 2, cameras=False)
+        peg = env.scene.body_pose(f"peg{seed % 2}")[0]
+        plan = env.task.expert(env.scene)
+        grasp_quats.append(plan[1].quat)
+        place_quats += [k.quat for k in plan[4:]]
+        for k in plan[4:]:
+            assert np.allclose(k.position[:2] - peg[:2], [-(OUTER + HANDLE), 0.0], atol=1e-6), seed
+    assert all(quat_angle(q, place_quats[0]) < 1e-6 for q in place_quats)
+    assert max(quat_angle(q, grasp_quats[0]) for q in grasp_quats) > 0.5  # the grasps differ

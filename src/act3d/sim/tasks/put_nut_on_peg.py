@@ -1,5 +1,6 @@
 """Put the square nut or the round ring (variation) on its peg: grasp the nut's handle (random
-yaw), carry it over the matching peg and lower it around the peg (6-8 mm clearance). 8 keyposes."""
+yaw), carry it over the matching peg with the gripper turned to yaw 0 (the handle along -x) and
+lower it around the peg (6-8 mm clearance). 8 keyposes."""
 
 from __future__ import annotations
 
@@ -81,8 +82,9 @@ class PutNutOnPeg(Task):
         nuts = sample_positions(rng, 2, 0.2, region=((0.38, 0.48), WORKSPACE[1]), avoid=pegs)
         for i in range(2):
             scene.set_fixed_body(f"peg{i}", [*pegs[i], TABLE_TOP_Z + PEG_H], [0, 0, 0, 1])
-            # keep the handle pointing away from the pegs' side (towards -x +- 90 degrees)
-            scene.set_free_body(f"nut{i}", [*nuts[i], TABLE_TOP_Z + T], z_quat(np.pi + rng.uniform(-1.6, 1.6)))
+            # keep the handle pointing away from the pegs' side (towards -x, within 89 degrees: the grasp
+            # yaw then never wraps, and turning it to 0 always brings the handle to -x)
+            scene.set_free_body(f"nut{i}", [*nuts[i], TABLE_TOP_Z + T], z_quat(np.pi + rng.uniform(-1.55, 1.55)))
         return self.variation_args(variation)
 
     def expert(self, scene):
@@ -92,17 +94,25 @@ class PutNutOnPeg(Task):
         grasp = np.r_[handle[:2], TABLE_TOP_Z + 0.016]
         g = grasp_yaw(yaw + np.pi / 2, symmetry=np.pi)
         q = top_down_quat(g)
+        # carry with the gripper turned to yaw 0: the placing keyposes then have one orientation and sit at
+        # a fixed world offset from the peg (the handle points along -x) instead of one that turns with
+        # the nut's random yaw, where a few degrees of yaw error move the nut ring by 1 mm per degree
+        turn = -g
+        q_place = top_down_quat(0.0)
+        c, s = np.cos(turn), np.sin(turn)
+        offset = (grasp - nut)[:2]
+        offset = np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]])
         peg = scene.body_pose(f"peg{self.nut}")[0]
-        over = np.r_[peg[:2] + (grasp - nut)[:2], grasp[2]]
+        over = np.r_[peg[:2] + offset, grasp[2]]
         return [
             keypose(grasp + [0, 0, 0.1], q, True),
             keypose(grasp, q, True),
             keypose(grasp, q, False),
             keypose(grasp + [0, 0, 0.1], q, False),
-            keypose(over + [0, 0, 2 * PEG_H + 0.03], q, False),
-            keypose(over + [0, 0, 0.006], q, False, ignore_collisions=True),
-            keypose(over + [0, 0, 0.006], q, True, ignore_collisions=True),
-            keypose(over + [0, 0, 0.1], q, True),
+            keypose(over + [0, 0, 2 * PEG_H + 0.03], q_place, False),
+            keypose(over + [0, 0, 0.006], q_place, False, ignore_collisions=True),
+            keypose(over + [0, 0, 0.006], q_place, True, ignore_collisions=True),
+            keypose(over + [0, 0, 0.1], q_place, True),
         ]
 
     def success(self, scene) -> bool:
