@@ -47,7 +47,8 @@ def write_demo_file(folder, n=2, record=None):
 
 
 def test_demo_files_that_do_not_match_are_refused(tmp_path):
-    asked = {"tasks": ["reach_target"], "demos": 2, "seed": 0, "image_size": 64, "counts": {"reach_target": 2}}
+    asked = {"tasks": ["reach_target"], "demos": 2, "seed": 0, "image_size": 64,
+             "expert_versions": {"reach_target": 1}, "counts": {"reach_target": 2}}
     write_demo_file(tmp_path / "a")
     with pytest.raises(ValueError, match="--out: .* not recorded by a finished"):
         prepare_demos(tmp_path / "a", ["reach_target"], 2, 64, 1)
@@ -63,6 +64,12 @@ def test_demo_files_that_do_not_match_are_refused(tmp_path):
     write_demo_file(tmp_path / "e", record=asked)
     got = prepare_demos(tmp_path / "e", ["reach_target"], 2, 64, 1)
     assert got["reused"] and got["counts"] == {"reach_target": 2}
+    # demos of an older expert are not reused, and nothing saved is touched
+    write_demo_file(tmp_path / "f", record={**asked, "expert_versions": {"reach_target": 0}})
+    before = (tmp_path / "f" / DEMO_FILE).read_bytes()
+    with pytest.raises(ValueError, match=r"expert_versions \{'reach_target': 0\} \(asked \{'reach_target': 1\}\)"):
+        prepare_demos(tmp_path / "f", ["reach_target"], 2, 64, 1)
+    assert (tmp_path / "f" / DEMO_FILE).read_bytes() == before
 
 
 @pytest.mark.slow

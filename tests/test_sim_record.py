@@ -34,6 +34,7 @@ def test_demo_file_round_trips_through_the_validator(demo_file):
     assert demo.num_steps > 4 * len(demo.frame_indices)
     assert demo.joint_positions.shape == (demo.num_steps, 7)
     assert demo.metadata["seed"] == 0 and demo.metadata["expert_keyposes"] == len(demo.keypose_indices)
+    assert demo.metadata["expert_version"] == 1  # pick_and_lift's expert is the first version
 
 
 def test_stored_frames_show_the_keypose_state(demo_file):

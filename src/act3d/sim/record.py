@@ -125,6 +125,7 @@ def record_episode(env: SimEnv, seed: int, variation: int | None = None, render:
         cameras=cameras, keypose_indices=keyposes,
         metadata={
             "source": "act3d.sim", "seed": int(seed), "expert_keyposes": len(plan),
+            "expert_version": env.task.expert_version,
             "control_dt": env.config.control.control_dt, "image_size": env.config.image_size,
             "note": "one gripper actuation is recorded as one control step",
         },

@@ -2,8 +2,8 @@
 
 1. demos: ``episodes`` expert episodes per task (training seeds 0 .. demos - 1) into ``demos.hdf5``;
    reused when ``demos.json`` (written after a finished recording) asks for the same tasks, demo
-   count and image size and the file still holds the demos it counted; a demo file that does not
-   match is an error (never overwritten).
+   count, image size and expert versions (``Task.expert_version``) and the file still holds the
+   demos it counted; a demo file that does not match is an error (never overwritten).
 2. train: the named config (``--config``, ``--set`` overrides, as ``act3d train``) into ``train/``,
    resuming when it already holds checkpoints (the config must then be the same, as for ``--resume``).
 3. evaluate: ``runs`` x ``episodes`` per task with
@@ -57,9 +57,11 @@ def prepare_demos(folder: Path, tasks: list[str], demos: int, image_size: int, w
     Returns ``{"path", "reused", "counts": {task: demos}, "record": recording stats or None}``."""
     from act3d.sim.env import EnvConfig
     from act3d.sim.record import record_demos
+    from act3d.sim.tasks import get_task
 
     path, record_path = folder / DEMO_FILE, folder / DEMO_RECORD
-    wanted = {"tasks": sorted(tasks), "demos": demos, "seed": 0, "image_size": image_size}
+    wanted = {"tasks": sorted(tasks), "demos": demos, "seed": 0, "image_size": image_size,
+              "expert_versions": {t: get_task(t).expert_version for t in sorted(tasks)}}
     if path.exists():
         record = json.loads(record_path.read_text()) if record_path.exists() else None
         if record is None:
@@ -69,7 +71,7 @@ def prepare_demos(folder: Path, tasks: list[str], demos: int, image_size: int, w
         if asked != wanted:
             diff = ", ".join(f"{k} {asked[k]} (asked {wanted[k]})" for k in wanted if asked[k] != wanted[k])
             raise ConfigError(f"--out: {path} holds other demos: {diff}; remove it or choose another --out "
-                             "(--tasks, --demos and the config's image size must match)")
+                             "(--tasks, --demos, the config's image size and the tasks' expert versions must match)")
         counts = demo_counts(path)
         if counts != record["counts"]:
             raise ConfigError(f"--out: {path} holds {counts}, but {DEMO_RECORD} recorded {record['counts']}; "

@@ -129,11 +129,15 @@ class Task:
 
     ``variations``: human-readable description of each variation (its index is the variation id).
     ``templates``: instruction templates formatted with the keyword arguments :meth:`reset` returns.
+    ``expert_version``: raised whenever the scripted expert (or the reset it sees) changes, so demos
+    recorded by an older expert are told apart (stored with every recorded demo; ``act3d benchmark``
+    records again instead of reusing them).
     """
 
     name: ClassVar[str] = ""
     templates: ClassVar[tuple[str, ...]] = ()
     variations: ClassVar[tuple[str, ...]] = ()
+    expert_version: ClassVar[int] = 1
 
     @classmethod
     def objects_xml(cls) -> str:

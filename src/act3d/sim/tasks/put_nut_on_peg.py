@@ -61,6 +61,7 @@ class PutNutOnPeg(Task):
     name = "put_nut_on_peg"
     templates = ("put the {nut} on its peg", "place the {nut} onto the matching peg", "fit the {nut} over its peg")
     variations = NUTS
+    expert_version = 2
 
     @classmethod
     def variation_args(cls, variation: int) -> dict:

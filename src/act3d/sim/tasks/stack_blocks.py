@@ -31,6 +31,7 @@ class StackBlocks(Task):
         "put blocks on the {color} block until the stack is {n} high",
     )
     variations = tuple(f"stack of {n}" for n in COUNTS)
+    expert_version = 2
 
     @classmethod
     def variation_args(cls, variation: int) -> dict:
