@@ -31,10 +31,7 @@ LAYERS = {
 # layer-1 and layer-3 packages are siblings: one may use another only where listed here
 SIBLING_IMPORTS = {("sim", "data")}  # the simulator records demos in the demo-file format
 # known exceptions, each with its reason (fix them rather than add more)
-EXCEPTIONS = {
-    # evaluation videos draw the keypose with viz's model-free projection code (numpy + Pillow)
-    ("act3d/sim/evaluate.py", "act3d.viz.project"),
-}
+EXCEPTIONS: set[tuple[str, str]] = set()
 
 
 def _part(module: str) -> str | None:

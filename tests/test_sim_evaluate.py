@@ -15,6 +15,7 @@ from act3d.sim.evaluate import evaluate  # noqa: E402
 from act3d.sim.experts import expert_factory  # noqa: E402
 from act3d.sim.tasks import TASKS  # noqa: E402
 from act3d.types import Keypose  # noqa: E402
+from act3d.viz.project import keypose_video_frame  # noqa: E402
 
 
 class Unreachable:
@@ -45,7 +46,8 @@ class Hover:
 
 def test_planner_failures_are_counted_apart_and_episodes_go_on(tmp_path):
     res = evaluate(Unreachable(), ["reach_target"], episodes=1, max_keyposes=3,
-                   config=EnvConfig(image_size=32), video_dir=str(tmp_path), stop_on_repeat=False)
+                   config=EnvConfig(image_size=32), video_dir=str(tmp_path), stop_on_repeat=False,
+                   annotate=keypose_video_frame)
     r = res["tasks"]["reach_target"]
     assert r["success_rate"] == 0.0 and r["planner_failures"] == 1 and r["policy_failures"] == 0
     ep = res["episodes"][0]

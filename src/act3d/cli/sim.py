@@ -54,11 +54,12 @@ def _load_policy(spec: str):
 def _eval(args) -> int:
     from act3d.sim.evaluate import evaluate
     from act3d.sim.task_names import parse_tasks
+    from act3d.viz.project import keypose_video_frame
 
     policy = _load_policy(args.policy)
     res = evaluate(
         policy, parse_tasks(args.tasks), args.episodes, args.seed, args.workers, args.max_keyposes, _env_config(args),
-        args.video_dir, cameras=not args.no_cameras,
+        args.video_dir, cameras=not args.no_cameras, annotate=keypose_video_frame,
     )
     print(f"{'task':<26}{'success':>9}{'planner fail':>14}{'policy fail':>13}  per variation")
     for task, r in res["tasks"].items():

@@ -75,7 +75,8 @@ def _episode(job: tuple[str, int, int]) -> dict:
             stop = "repeated_keypose"
             break
         if shared("video_dir") is not None:
-            frames.append(_annotated(obs.cameras["front"], keypose, len(keyposes)))
+            view, annotate = obs.cameras["front"], shared("annotate")
+            frames.append(view.rgb if annotate is None else annotate(view, keypose, len(keyposes)))
         t0 = time.perf_counter()
         before, grip = env.scene.data.qpos.copy(), env.executor.gripper_open
         result = env.step(keypose)
@@ -104,15 +105,6 @@ def _episode(job: tuple[str, int, int]) -> dict:
     return record
 
 
-def _annotated(view, keypose, step: int) -> np.ndarray:
-    """The front camera image with the keypose about to be executed drawn on it."""
-    from act3d.viz.project import annotate_frame  # model-free
-
-    label = f"keypose {step + 1}: gripper {'open' if keypose.gripper_open else 'closed'}"
-    return annotate_frame(view.rgb, view.intrinsics, view.extrinsics, keypose.position, keypose.quat,
-                          keypose.gripper_open, label=label)
-
-
 def _write_gif(frames: list[np.ndarray], folder: Path, record: dict) -> str:
     from PIL import Image
 
@@ -127,12 +119,16 @@ def _write_gif(frames: list[np.ndarray], folder: Path, record: dict) -> str:
 def evaluate(
     policy, tasks: list[str], episodes: int = 25, seed: int = 0, workers: int = 1, max_keyposes: int = 25,
     config: EnvConfig | None = None, video_dir: str | None = None, cameras: bool = True, stop_on_repeat: bool = True,
+    annotate: Callable | None = None,
 ) -> dict:
     """Run ``policy`` (object or factory ``callable(env)``) for ``episodes`` per task.
 
     Episode i of a task uses simulator seed ``EVAL_SEED_OFFSET + seed + i`` and variation
     ``i % num_variations``. ``cameras=False`` skips rendering (for privileged policies).
-    ``stop_on_repeat``: the early stop of the module docstring.
+    ``stop_on_repeat``: the early stop of the module docstring. ``video_dir``: one GIF per episode of the
+    front camera, a frame per keypose; ``annotate(view, keypose, step) -> (H, W, 3) uint8`` draws the keypose
+    about to be executed on each frame (e.g. :func:`act3d.viz.project.keypose_video_frame`; None: the plain
+    image; a module-level function, as it is sent to worker processes).
 
     Returns ``{"tasks": {task: {"episodes", "successes", "success_rate", "planner_failures",
     "policy_failures", "planner_failed_keyposes", "failure_categories": {category: count},
@@ -156,6 +152,7 @@ def evaluate(
     records = list(run_jobs(
         jobs, _episode, config or EnvConfig(), workers, "evaluating", policy=policy, policy_cache={},
         max_keyposes=max_keyposes, video_dir=video_dir, cameras=cameras, stop_on_repeat=stop_on_repeat,
+        annotate=annotate,
     ))
     out: dict = {"tasks": {}, "episodes": records, "seed": seed, "stop_on_repeat": stop_on_repeat}
     for t in tasks:

@@ -159,6 +159,14 @@ def annotate_frame(
     return out
 
 
+def keypose_video_frame(view, keypose: Keypose, step: int) -> np.ndarray:
+    """An evaluation-video frame: ``view``'s image (an :class:`act3d.types.CameraView`) with the keypose
+    about to be executed (the ``step``-th of the episode, from 0) drawn and labelled. (H, W, 3) uint8."""
+    label = f"keypose {step + 1}: gripper {'open' if keypose.gripper_open else 'closed'}"
+    return annotate_frame(view.rgb, view.intrinsics, view.extrinsics, keypose.position, keypose.quat,
+                          keypose.gripper_open, label=label)
+
+
 def prediction_markers(predicted: Keypose, truth: Keypose | None = None) -> list[Marker]:
     """Predicted keypose (orange cross + gripper) and, if given, the true one (green circle + gripper)."""
     check_keypose(predicted, "predicted")

@@ -149,6 +149,7 @@ def evaluate_checkpoint(
     from act3d.model import Act3DConfig
     from act3d.sim.env import EnvConfig
     from act3d.sim.evaluate import evaluate
+    from act3d.viz.project import keypose_video_frame
 
     if runs < 1:
         raise ConfigError(f"runs must be >= 1, got {runs}")
@@ -165,7 +166,7 @@ def evaluate_checkpoint(
         results.append(evaluate(
             factory, tasks, episodes=episodes, seed=seed + r * episodes, workers=workers, config=config,
             max_keyposes=max_keyposes, video_dir=str(out / "videos" / f"run{r}") if videos else None,
-            stop_on_repeat=stop_on_repeat,
+            stop_on_repeat=stop_on_repeat, annotate=keypose_video_frame,
         ))
         elapsed = time.time() - start
         per_episode = elapsed / ((r + 1) * episodes * len(tasks))
