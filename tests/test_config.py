@@ -1,10 +1,12 @@
-"""The training config: named configs, overrides, and bad configs rejected by field before any work."""
+"""The training and model configs: named configs, overrides, and bad configs rejected by field before any work."""
 
 import json
+from pathlib import Path
 
 import pytest
 from fixtures_train import tiny_config, write_demos
 
+from act3d.model import Act3DConfig
 from act3d.train.config import ConfigError, TrainConfig, apply_overrides, load_train_config
 from act3d.train.loop import train
 
@@ -69,6 +71,70 @@ def test_overrides_and_round_trip(tmp_path):
 def test_bad_values_are_rejected_naming_the_field(override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         load_train_config("paper-single-task", [override])
+
+
+def test_messages_name_the_dotted_field_and_the_value():
+    def message(*overrides):
+        with pytest.raises(ConfigError) as err:
+            load_train_config("paper-single-task", list(overrides))
+        return str(err.value)
+
+    assert message('model.num_heads="x"') == "model.num_heads='x': input should be a valid integer"
+    assert message("data.cameras=[1]") == "data.cameras[0]=1: input should be a valid string"
+    assert message("optim.lrr=1").startswith("unknown config field optim.lrr (known in optim: lr, weight_decay,")
+    assert message("model.embedding_dim=61").startswith("model.embedding_dim=61: must be a positive multiple of 6")
+    assert message("model.workspace_lower=[0,0]") == "model.workspace_lower[2]: field required"
+    assert message("model=3") == "model=3: input should be an object"
+
+
+@pytest.mark.parametrize("field, commas, listed, expected", [
+    ("data.paths", "a.hdf5,b.hdf5", '["a.hdf5","b.hdf5"]', ["a.hdf5", "b.hdf5"]),
+    ("data.val_paths", "c.hdf5", '["c.hdf5"]', ["c.hdf5"]),
+    ("data.cameras", "front,wrist", '["front","wrist"]', ["front", "wrist"]),
+    ("data.image_size", "128,96", "[128,96]", (128, 96)),
+    ("data.scale_range", "0.9,1.1", "[0.9,1.1]", (0.9, 1.1)),
+    ("model.ball_diameters", "0.16,0.04", "[0.16,0.04]", (0.16, 0.04)),
+    ("model.workspace_lower", "-1,-1,0", "[-1,-1,0]", (-1.0, -1.0, 0.0)),
+    ("model.workspace_upper", "1,1,2", "[1,1,2]", (1.0, 1.0, 2.0)),
+])
+def test_every_list_field_takes_a_list_or_comma_separated_values(field, commas, listed, expected):
+    section, name = field.split(".")
+    for text in (commas, listed):
+        assert getattr(getattr(load_train_config("paper-single-task", [f"{field}={text}"]), section), name) == expected
+
+
+def test_comma_separated_values_are_checked_item_by_item():
+    config = load_train_config("paper-single-task", ["model.num_stages=4", "model.ball_diameters=0.16,0.04,0.01"])
+    assert config.model.ball_diameters == (0.16, 0.04, 0.01)
+    with pytest.raises(ConfigError, match=r"^model\.ball_diameters\[1\]='x': input should be a valid number"):
+        load_train_config("paper-single-task", ["model.ball_diameters=0.16,x"])
+    with pytest.raises(ConfigError, match=r"^data\.image_size\[0\]=1\.5: input should be a valid integer"):
+        load_train_config("paper-single-task", ["data.image_size=1.5,2"])
+
+
+def test_saved_configs_load_back_equal(tmp_path):
+    config = load_train_config("cpu-quickstart", ["model.num_heads=6", "data.cameras=front,wrist"])
+    config.save(tmp_path / "train_config.json")
+    assert TrainConfig.from_dict(json.loads((tmp_path / "train_config.json").read_text())) == config
+    config.model.save(tmp_path / "config.json")
+    assert Act3DConfig.load(tmp_path / "config.json") == config.model
+
+
+@pytest.mark.parametrize("name", ["cpu-quickstart", "cpu-benchmark"])
+def test_shipped_model_configs_still_load(name):
+    path = Path(__file__).resolve().parents[1] / "pretrained" / name / "config.json"
+    config = Act3DConfig.load(path)
+    assert config.to_dict() == json.loads(path.read_text())  # every saved field read back unchanged
+    assert isinstance(config.workspace_lower, tuple) and config.extra["image_size"] == [128, 128]
+
+
+def test_model_config_json_is_checked_by_field():
+    with pytest.raises(ConfigError, match="unknown config field num_ghost_points_evals"):
+        Act3DConfig.from_dict({"num_ghost_points_evals": 3})
+    with pytest.raises(ConfigError, match=r"^ball_diameters\[0\]='0.16': input should be a valid number"):
+        Act3DConfig.from_dict({"ball_diameters": ["0.16"], "num_stages": 2})
+    with pytest.raises(ConfigError, match=r"^backbone_pretrained='yes'"):
+        Act3DConfig.from_dict({"backbone_pretrained": "yes"})
 
 
 def test_unknown_named_config():

@@ -1,6 +1,7 @@
 """The package layout is a stack of layers: a module imports only its own layer and the layers below.
 
-    0  act3d.types, geometry, errors, views, atomic, progress     plain data, numpy maths, errors
+    0  act3d.types, geometry, errors, views, atomic, progress,    plain data, numpy maths, errors,
+       typed_config                                               config dataclasses from dicts
     1  act3d.model, act3d.data, act3d.sim                         the network, demo data, the simulator
     2  act3d.policy                                               observation in, keypose out
     3  act3d.train, act3d.robot, act3d.viz                        training, the robot side, visualisation
@@ -21,7 +22,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "act3d"
 LAYERS = {
-    "types": 0, "geometry": 0, "errors": 0, "views": 0, "atomic": 0, "progress": 0, "configs": 0,
+    "types": 0, "geometry": 0, "errors": 0, "views": 0, "atomic": 0, "progress": 0, "configs": 0, "typed_config": 0,
     "model": 1, "data": 1, "sim": 1,
     "policy": 2,
     "train": 3, "robot": 3, "viz": 3,

@@ -1,18 +1,20 @@
 """Act3D model configuration: one dataclass, saved as JSON beside the weights.
 
 Every ablation of the paper is a field here (weight tying, relative vs absolute positions, fine stages
-on global coarse features, number of stages, inference ghost points).
+on global coarse features, number of stages, inference ghost points). Types are checked by
+:mod:`act3d.typed_config` when built from a dict or JSON; :meth:`Act3DConfig.validate` checks ranges.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from act3d import typed_config
 from act3d.errors import ConfigError
+from act3d.typed_config import STRICT, CommaList
 
 BACKBONES = ("efficientnet_lite0", "clip_rn50", "none")
 LANGUAGE_ENCODERS = ("minilm", "clip", "none")
@@ -23,6 +25,8 @@ FINE_CONTEXTS = ("local_fine", "global_coarse")
 @dataclass
 class Act3DConfig:
     """Hyper-parameters of the Act3D network. Lengths in metres."""
+
+    __pydantic_config__ = STRICT
 
     # --- encoders (frozen) ---
     backbone: str = "efficientnet_lite0"
@@ -42,7 +46,7 @@ class Act3DConfig:
     position_scale: float = 50.0
     # --- coarse-to-fine ghost points ---
     num_stages: int = 3
-    ball_diameters: tuple[float, ...] = (0.16, 0.04)  # one per stage after the first
+    ball_diameters: CommaList[tuple[float, ...]] = (0.16, 0.04)  # one per stage after the first
     num_ghost_points_train: int = 1000  # total over stages
     num_ghost_points_eval: int = 10000  # total over stages
     num_fine_tokens: int | None = None  # K nearest fine tokens per fine stage; None = coarse token count
@@ -51,8 +55,8 @@ class Act3DConfig:
     anchor_to_ground_truth: bool = True  # training: centre fine stages on the true position
     regress_offset: bool = False  # add a regressed offset to the last stage's selected point
     # --- workspace (set from the data: act3d.data bounds) ---
-    workspace_lower: tuple[float, float, float] = (-0.5, -0.5, 0.0)
-    workspace_upper: tuple[float, float, float] = (0.5, 0.5, 1.0)
+    workspace_lower: CommaList[tuple[float, float, float]] = (-0.5, -0.5, 0.0)
+    workspace_upper: CommaList[tuple[float, float, float]] = (0.5, 0.5, 1.0)
     # visual tokens lift only pixels inside the workspace grown by this margin (metres); None keeps every
     # pixel (the public code). Far background under a token drags its mean position off small objects.
     scene_crop_margin: float | None = 0.0
@@ -119,25 +123,12 @@ class Act3DConfig:
 
     # --- serialisation ---
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        for k, v in d.items():
-            if isinstance(v, tuple):
-                d[k] = list(v)
-        return d
+        return typed_config.to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Act3DConfig:
         """Build from a dict; unknown keys and wrong types are rejected by name."""
-        if not isinstance(d, dict):
-            raise ConfigError(f"config must be a JSON object, got {type(d).__name__}")
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - set(fields))
-        if unknown:
-            raise ConfigError(f"unknown config field(s): {', '.join(unknown)}")
-        kwargs = {}
-        for name, value in d.items():
-            kwargs[name] = _check_type(name, fields[name].type, value)
-        return cls(**kwargs)
+        return typed_config.build(cls, d)
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
@@ -155,34 +146,3 @@ class Act3DConfig:
         a, b = self.to_dict(), other.to_dict()
         return [k for k in a if k != "extra" and a[k] != b[k]]
 
-
-def _check_type(name: str, annotation: str, value: Any) -> Any:
-    """Check a JSON value against a field annotation (as a string: ``from __future__`` annotations)."""
-    ann = annotation.replace(" ", "")
-    if value is None:
-        if "None" in ann:
-            return None
-        raise ConfigError(f"{name}: must not be null")
-    base = ann.replace("|None", "")
-    if base.startswith("tuple"):
-        if not isinstance(value, list | tuple) or not all(_is_number(v) for v in value):
-            raise ConfigError(f"{name}={value!r}: must be a list of numbers")
-        return tuple(value)
-    expected = {"str": str, "bool": bool, "int": int, "float": float}.get(base)
-    if expected is bool and not isinstance(value, bool):
-        raise ConfigError(f"{name}={value!r}: must be true or false")
-    if expected is int and (isinstance(value, bool) or not isinstance(value, int)):
-        raise ConfigError(f"{name}={value!r}: must be an integer")
-    if expected is float:
-        if not _is_number(value):
-            raise ConfigError(f"{name}={value!r}: must be a number")
-        return float(value)
-    if expected is str and not isinstance(value, str):
-        raise ConfigError(f"{name}={value!r}: must be a string")
-    if base.startswith("dict") and not isinstance(value, dict):
-        raise ConfigError(f"{name}={value!r}: must be an object")
-    return value
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)

@@ -2,11 +2,13 @@
 
 A run is described by a named config file (``configs/<name>.json`` or ``.toml``, or any path) merged
 over the defaults below, plus command-line overrides ``section.field=value`` (value parsed as JSON,
-else taken as a string; a comma-separated string is accepted for list fields):
+else taken as a string; every list field also takes a comma-separated string, ``data.cameras=front,wrist``,
+``model.ball_diameters=0.16,0.04``):
 
     config = load_train_config("cpu-quickstart", ["optim.lr=3e-4", "model.embedding_dim=120"])
 
-Unknown keys and wrong types are rejected by name (:class:`ConfigError`) while loading; checks that
+Unknown keys and wrong types are rejected by name (:class:`ConfigError`, by :mod:`act3d.typed_config`)
+while loading, ranges by :meth:`TrainConfig.validate`; checks that
 need the data files (existence, cameras, image size, workspace bounds) run in :mod:`act3d.train`
 before any work starts.
 """
@@ -14,16 +16,15 @@ before any work starts.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import tomllib
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from act3d import typed_config
 from act3d.model.config import Act3DConfig, ConfigError
+from act3d.typed_config import STRICT, CommaList
 
 BF16_MODES = ("auto", "on", "off")
 SCHEDULES = ("constant", "cosine")
@@ -51,13 +52,15 @@ class DataConfig:
     128x128 (x4 at 256x256), per training process, so only for data that fits in memory.
     """
 
-    paths: list[str] = field(default_factory=list)
-    val_paths: list[str] = field(default_factory=list)
+    __pydantic_config__ = STRICT
+
+    paths: CommaList[list[str]] = field(default_factory=list)
+    val_paths: CommaList[list[str]] = field(default_factory=list)
     val_fraction: float = 0.0
-    cameras: list[str] = field(default_factory=lambda: ["front", "left_shoulder", "right_shoulder", "wrist"])
-    image_size: tuple[int, int] = (256, 256)
+    cameras: CommaList[list[str]] = field(default_factory=lambda: ["front", "left_shoulder", "right_shoulder", "wrist"])
+    image_size: CommaList[tuple[int, int]] = (256, 256)
     augment: bool = True
-    scale_range: tuple[float, float] = (0.75, 1.25)
+    scale_range: CommaList[tuple[float, float]] = (0.75, 1.25)
     max_yaw: float = 0.0
     keyposes_per_item: int | None = None
     sample_by: str = "keypose"
@@ -78,6 +81,8 @@ class OptimConfig:
     off on CPU; "on" forces it on either device; "off" = float32.
     """
 
+    __pydantic_config__ = STRICT
+
     lr: float = 1e-4
     weight_decay: float = 5e-4
     batch_size: int = 16
@@ -92,6 +97,8 @@ class OptimConfig:
 class LogConfig:
     """Intervals in optimizer steps. TensorBoard logs go to <output_dir>/logs."""
 
+    __pydantic_config__ = STRICT
+
     every: int = 50
     val_every: int = 1000
 
@@ -100,6 +107,8 @@ class LogConfig:
 class CheckpointConfig:
     """Save every ``every`` steps and at the end; keep the newest ``keep_last`` (0 = keep all)."""
 
+    __pydantic_config__ = STRICT
+
     every: int = 5000
     keep_last: int = 3
 
@@ -107,6 +116,8 @@ class CheckpointConfig:
 @dataclass
 class TrainConfig:
     """Everything a training run depends on; saved as train_config.json in every checkpoint."""
+
+    __pydantic_config__ = STRICT
 
     model: Act3DConfig = field(default_factory=Act3DConfig)
     data: DataConfig = field(default_factory=DataConfig)
@@ -119,16 +130,12 @@ class TrainConfig:
 
     # --- serialisation ---
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            out[f.name] = value.to_dict() if isinstance(value, Act3DConfig) else _plain(value)
-        return out
+        return typed_config.to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         """Build from a (possibly partial) dict over the defaults; unknown keys / wrong types -> ConfigError."""
-        return _build(cls, d, "")
+        return typed_config.build(cls, d)
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
@@ -226,10 +233,7 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ConfigError(f"override {item!r}: expected section.field=value")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
+        value = typed_config.parse_value(text)
         parts = key.strip().split(".")
         node = raw
         for i, part in enumerate(parts[:-1]):
@@ -237,8 +241,6 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]
             if not isinstance(child, dict):
                 raise ConfigError(f"override {item!r}: {'.'.join(parts[:i + 1])} is not a section")
             node = child
-        if isinstance(value, str) and _is_list_field(parts):
-            value = [v for v in value.split(",") if v]
         node[parts[-1]] = value
     return raw
 
@@ -263,98 +265,6 @@ def config_differences(a: TrainConfig, b: TrainConfig) -> list[str]:
     """Dotted names of the fields that differ (``model.extra`` ignored)."""
     da, db = _flatten(a.to_dict()), _flatten(b.to_dict())
     return sorted(k for k in set(da) | set(db) if not k.startswith("model.extra") and da.get(k) != db.get(k))
-
-
-# ----------------------------------------------------------------------------------------------
-# Type checking
-# ----------------------------------------------------------------------------------------------
-
-
-def _build(cls, d: Any, prefix: str):
-    if not isinstance(d, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: must be an object, got {type(d).__name__}")
-    if cls is Act3DConfig:
-        return _build_model(d, prefix)
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    unknown = sorted(set(d) - set(names))
-    if unknown:
-        raise ConfigError(f"unknown config field(s): {', '.join(prefix + u for u in unknown)} "
-                          f"(known in {prefix.rstrip('.') or 'the top level'}: {', '.join(names)})")
-    kwargs = {}
-    for name, value in d.items():
-        tp = hints[name]
-        if dataclasses.is_dataclass(tp):
-            kwargs[name] = _build(tp, value, f"{prefix}{name}.")
-        else:
-            kwargs[name] = _check(f"{prefix}{name}", tp, value)
-    return cls(**kwargs)
-
-
-def _build_model(d: dict[str, Any], prefix: str) -> Act3DConfig:
-    names = [f.name for f in dataclasses.fields(Act3DConfig)]
-    unknown = sorted(set(d) - set(names))
-    if unknown:
-        raise ConfigError(f"unknown config field(s): {', '.join(prefix + u for u in unknown)}")
-    try:
-        return Act3DConfig.from_dict(d)
-    except ConfigError as err:  # its messages start with the field name
-        raise ConfigError(f"{prefix}{err}") from None
-
-
-def _check(name: str, tp: Any, value: Any) -> Any:
-    """``value`` checked against the annotation ``tp`` (bool, int, float, str, list[X], tuple, X | None)."""
-    args = typing.get_args(tp)
-    if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
-        if value is None and type(None) in args:
-            return None
-        (inner,) = [a for a in args if a is not type(None)]
-        return _check(name, inner, value)
-    if value is None:
-        raise ConfigError(f"{name}: must not be null")
-    origin = typing.get_origin(tp)
-    if origin in (list, tuple):
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{name}={value!r}: must be a list")
-        if origin is tuple and Ellipsis not in args and len(value) != len(args):
-            raise ConfigError(f"{name}={value!r}: needs {len(args)} values")
-        item = args[0]
-        checked = [_check(f"{name}[{i}]", item, v) for i, v in enumerate(value)]
-        return tuple(checked) if origin is tuple else checked
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{name}={value!r}: must be true or false")
-    elif tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name}={value!r}: must be an integer")
-    elif tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{name}={value!r}: must be a number")
-        return float(value)
-    elif tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{name}={value!r}: must be a string")
-    return value
-
-
-def _is_list_field(parts: list[str]) -> bool:
-    cls: Any = TrainConfig
-    for part in parts:
-        if not dataclasses.is_dataclass(cls) or cls is Act3DConfig:
-            return False
-        tp = typing.get_type_hints(cls).get(part)
-        if tp is None:
-            return False
-        cls = tp
-    return typing.get_origin(cls) is list
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
-    return value
 
 
 def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
