@@ -14,6 +14,10 @@ built once, before any timing, in ``--cache-dir`` (both checkouts share its form
 under ``torch.profiler``, in seconds per step): data (waiting for the loader), to_model, forward, loss,
 backward, optimizer, and inside forward: fpn, lifting, language, stage0..2. Profiled times include the
 profiler's own overhead; the samples/s above do not.
+
+``--compile-steps N`` adds seconds per step of the current code with every attention layer eager and
+under ``torch.compile(dynamic=True)``, on the same N batches from the same weights (``--variants ''``
+skips the timed variants).
 """
 
 from __future__ import annotations
@@ -70,23 +74,30 @@ def time_variant(name: str, args, steps: int) -> dict:
     return {"samples_per_s": statistics.median(timed), "rates": timed}
 
 
+def _training(args, steps: int):
+    """(config, training, dist context) of ``cpu-quickstart`` on ``--data``, built in this process."""
+    from act3d.train.config import load_train_config
+    from act3d.train.data import prepare_data
+    from act3d.train.distributed import setup_distributed
+    from act3d.train.loop import build_training
+
+    config = load_train_config("cpu-quickstart", [
+        f"data.paths={args.data}", f"data.cache_dir={args.cache_dir}", f"optim.steps={steps}"])
+    config.output_dir = tempfile.mkdtemp(prefix="bench_train_inproc_")
+    data = prepare_data(config)
+    d = setup_distributed(config)
+    return config, build_training(config, data, None, d), d
+
+
 def profile_phases(args) -> dict:
     """Seconds per step of each labelled phase of the current code (in this process)."""
     import torch
     from torch.profiler import ProfilerActivity, profile, record_function
 
-    from act3d.train.config import load_train_config
-    from act3d.train.data import prepare_data
-    from act3d.train.distributed import setup_distributed
-    from act3d.train.loop import build_training, train_step
+    from act3d.train.loop import train_step
 
     warmup, n = 5, args.profile_steps
-    config = load_train_config("cpu-quickstart", [
-        f"data.paths={args.data}", f"data.cache_dir={args.cache_dir}", f"optim.steps={warmup + n}"])
-    config.output_dir = tempfile.mkdtemp(prefix="bench_train_profile_")
-    data = prepare_data(config)
-    d = setup_distributed(config)
-    t = build_training(config, data, None, d)
+    config, t, d = _training(args, warmup + n)
     t.model.train()
     generator, batches = torch.Generator(), iter(t.loader)
 
@@ -106,6 +117,55 @@ def profile_phases(args) -> dict:
             "top_ops_self_s_per_step": {e.key: round(e.self_cpu_time_total / 1e6 / n, 4) for e in top}}
 
 
+def compare_compile(args) -> dict:
+    """Seconds per training step, eager against ``torch.compile(dynamic=True)`` on every attention layer,
+    on the same ``--compile-steps`` batches from the same weights, in this process: eager, compiled (its
+    first pass compiles and is not timed), then both again; the median step of each timed pass."""
+    import copy
+    import time
+
+    import torch
+
+    from act3d.model.attention import RelativeCrossAttentionLayer
+    from act3d.train.loop import train_step
+
+    n = args.compile_steps
+    config, t, d = _training(args, n)
+    batches = list(t.loader)  # steps 0 .. n - 1
+    weights, optimizer = copy.deepcopy(t.model.state_dict()), copy.deepcopy(t.optimizer.state_dict())
+    layers = [m for m in t.model.modules() if isinstance(m, RelativeCrossAttentionLayer)]
+    eager = [m.forward for m in layers]
+    compiled = [torch.compile(f, dynamic=True) for f in eager]
+
+    def one_pass(forwards) -> tuple[float, list[float]]:
+        for m, f in zip(layers, forwards, strict=True):
+            m.forward = f
+        t.model.load_state_dict(weights)
+        t.optimizer.load_state_dict(optimizer)
+        t.model.train()
+        generator, times, losses = torch.Generator(), [], []
+        for step, batch in enumerate(batches):
+            start = time.perf_counter()
+            terms, _, _ = train_step(t.model, t.ddp, t.optimizer, batch, step, config, generator, d, t.bf16)
+            times.append(time.perf_counter() - start)
+            losses.append(round(float(terms["total"]), 4))
+        return statistics.median(times), losses
+
+    start = time.perf_counter()
+    one_pass(compiled)  # compiles
+    compile_s = time.perf_counter() - start
+    passes = {"eager": [], "compiled": []}
+    losses = {}
+    for _ in range(2):
+        for name, forwards in (("eager", eager), ("compiled", compiled)):
+            median, losses[name] = one_pass(forwards)
+            passes[name].append(round(median, 4))
+    return {"steps": n, "first_compiled_pass_s": round(compile_s, 1), "median_step_s": passes,
+            "ratio_compiled_to_eager": round(statistics.median(passes["compiled"]) /
+                                             statistics.median(passes["eager"]), 3),
+            "losses_equal_to_4_digits": losses["eager"] == losses["compiled"]}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="demo file(s), comma-separated")
@@ -114,6 +174,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=60, help="training steps per timed run (the first 10 are warm-up)")
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--profile-steps", type=int, default=0, help="add a profiled phase breakdown over N steps")
+    p.add_argument("--compile-steps", type=int, default=0,
+                   help="add eager vs torch.compile'd attention layers over N steps (in this process)")
     p.add_argument("--cache-dir", default=os.path.join(tempfile.gettempdir(), "act3d_bench_train_cache"))
     args = p.parse_args()
     args.cwd = os.getcwd()
@@ -145,6 +207,8 @@ def main() -> None:
             report["variants"][v]["samples_per_s"] / report["variants"][base]["samples_per_s"], 2)
     if args.profile_steps:
         report["profile_current"] = profile_phases(args)
+    if args.compile_steps:
+        report["compile"] = compare_compile(args)
     print(json.dumps(report, indent=2))
 
 
