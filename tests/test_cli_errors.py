@@ -2,6 +2,9 @@
 a missing optional dependency names the extra to install; anything else (a bug) keeps its traceback."""
 
 import argparse
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -47,3 +50,15 @@ def test_other_errors_keep_their_traceback(monkeypatch, err):
     _with_command(monkeypatch, _raise(err))
     with pytest.raises(type(err)):
         cli.main(["boom"])
+
+
+def test_output_into_a_closed_pipe_ends_quietly():
+    """``act3d sim list | head -0``: no traceback when the reader has left (its end closed before we write)."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "act3d.cli", "sim", "list"], stdout=write_end,
+                              stderr=subprocess.PIPE, timeout=120)
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 1 and proc.stderr == b"", proc.stderr.decode()

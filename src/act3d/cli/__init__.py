@@ -7,14 +7,16 @@ a command runs, so ``act3d --help`` is instant (``tests/test_layout.py`` checks 
 
 Errors: an :class:`~act3d.errors.Act3DError` (wrong input, data, config) or a missing file prints one line
 ``act3d COMMAND: error: <message naming the field>`` and exits with 2; so does a missing optional
-dependency (the base install is the torch-free robot client), naming the extra that provides it. Anything
-else is a bug and raises with its traceback.
+dependency (the base install is the torch-free robot client), naming the extra that provides it. Output
+piped into a reader that stops early (``| head``) ends quietly with exit code 1. Anything else is a bug
+and raises with its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from act3d.errors import Act3DError
@@ -62,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     except (Act3DError, FileNotFoundError) as err:
         print(f"act3d {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of our output left (`act3d data inspect demos.hdf5 | head`)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+        return 1
     except ModuleNotFoundError as err:
         extra = EXTRAS.get((err.name or "").split(".")[0])
         if extra is None:
