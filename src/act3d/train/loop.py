@@ -149,10 +149,7 @@ def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: D
     start = load_checkpoint(ckpt, model, optimizer) if ckpt is not None else 0
     caches = _build_caches(config, data, model, d)
     if config.data.in_memory:
-        shared = data.val is data.train and d.main
-        data.train.preload(data.train_indices + (data.val_indices if shared else []), progress=d.main)
-        if data.val is not None and not shared and d.main:
-            data.val.preload(data.val_indices, progress=True)
+        _preload(data.train, data.val, data, d)
     # buffers never change in training (frozen encoders stay in eval mode): no need to broadcast them
     ddp = model
     if d.world > 1:
@@ -273,9 +270,16 @@ def _build_caches(config: TrainConfig, data: TrainData, model: Act3D, d: DistCon
             val_cache.build(model.backbone, data.val_indices, d.device, progress=True)
     if d.world > 1:
         dist.barrier()
-    if config.data.in_memory:  # every rank holds its own copy: each draws from every item over an epoch
-        shared = val_cache is train_cache and d.main
-        train_cache.preload(data.train_indices + (data.val_indices if shared else []), progress=d.main)
-        if val_cache is not None and not shared and d.main:
-            val_cache.preload(data.val_indices, progress=True)
+    if config.data.in_memory:
+        _preload(train_cache, val_cache, data, d)
     return train_cache, val_cache
+
+
+def _preload(train, val, data: TrainData, d: DistContext) -> None:
+    """Load into RAM what this rank reads from ``train`` (a dataset or its feature cache): every training
+    item (each rank holds its own copy: each draws from every item over an epoch), plus on rank 0, which
+    validates, the validation items from ``val`` (``train`` itself when they share it)."""
+    shared = val is train and d.main
+    train.preload(data.train_indices + (data.val_indices if shared else []), progress=d.main)
+    if val is not None and val is not train and d.main:
+        val.preload(data.val_indices, progress=True)
