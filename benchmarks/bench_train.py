@@ -201,10 +201,9 @@ def main() -> None:
         report["variants"][v] = {"checkout": checkout, "overrides": overrides, "processes": procs,
                                  "samples_per_s": round(statistics.median(rates), 2),
                                  "samples_per_s_rounds": [round(x, 2) for x in rates]}
-    base = names[0]
-    for v in names:
-        report["variants"][v][f"ratio_to_{base}"] = round(
-            report["variants"][v]["samples_per_s"] / report["variants"][base]["samples_per_s"], 2)
+    for v in names:  # ratios to the first variant
+        report["variants"][v][f"ratio_to_{names[0]}"] = round(
+            report["variants"][v]["samples_per_s"] / report["variants"][names[0]]["samples_per_s"], 2)
     if args.profile_steps:
         report["profile_current"] = profile_phases(args)
     if args.compile_steps:
