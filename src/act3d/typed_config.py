@@ -13,6 +13,7 @@ import dataclasses
 import functools
 import json
 import typing
+from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 from pydantic import BeforeValidator, ConfigDict, Strict, TypeAdapter, ValidationError
@@ -52,6 +53,21 @@ def build(cls: type[T], data: Any) -> T:
         return _adapter(cls).validate_json(json.dumps(data, default=str))
     except ValidationError as err:
         raise ConfigError("; ".join(_describe(cls, e) for e in err.errors(include_url=False))) from None
+
+
+class TypedConfig:
+    """Base of a config dataclass: ``to_dict`` / ``from_dict`` / ``save`` (indented JSON, field order)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]):
+        """Build from a (possibly partial) dict over the defaults; unknown keys / wrong types -> ConfigError."""
+        return build(cls, d)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
 
 def to_dict(config: Any) -> dict[str, Any]:

@@ -23,7 +23,7 @@ FINE_CONTEXTS = ("local_fine", "global_coarse")
 
 
 @dataclass
-class Act3DConfig:
+class Act3DConfig(typed_config.TypedConfig):
     """Hyper-parameters of the Act3D network. Lengths in metres."""
 
     __pydantic_config__ = STRICT
@@ -121,18 +121,7 @@ class Act3DConfig:
         if self.target_temperature <= 0 or self.position_scale <= 0 or self.rope_base <= 1:
             raise ConfigError("target_temperature, position_scale must be > 0 and rope_base > 1")
 
-    # --- serialisation ---
-    def to_dict(self) -> dict[str, Any]:
-        return typed_config.to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Act3DConfig:
-        """Build from a dict; unknown keys and wrong types are rejected by name."""
-        return typed_config.build(cls, d)
-
-    def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
-
+    # --- serialisation: to_dict / from_dict / save from TypedConfig ---
     @classmethod
     def load(cls, path: str | Path) -> Act3DConfig:
         try:

@@ -114,7 +114,7 @@ class CheckpointConfig:
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(typed_config.TypedConfig):
     """Everything a training run depends on; saved as train_config.json in every checkpoint."""
 
     __pydantic_config__ = STRICT
@@ -129,17 +129,6 @@ class TrainConfig:
     output_dir: str = "outputs/train"
 
     # --- serialisation ---
-    def to_dict(self) -> dict[str, Any]:
-        return typed_config.to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        """Build from a (possibly partial) dict over the defaults; unknown keys / wrong types -> ConfigError."""
-        return typed_config.build(cls, d)
-
-    def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
-
     def validate(self) -> None:
         """Checks that need no file; raises :class:`ConfigError` naming the field."""
         self.model.validate()
