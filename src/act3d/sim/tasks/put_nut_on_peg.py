@@ -12,6 +12,7 @@ from act3d.sim.tasks.base import (
     Task,
     grasp_yaw,
     keypose,
+    rot_z,
     sample_positions,
     top_down_quat,
     yaw_of,
@@ -98,11 +99,8 @@ class PutNutOnPeg(Task):
         # carry with the gripper turned to yaw 0: the placing keyposes then have one orientation and sit at
         # a fixed world offset from the peg (the handle points along -x) instead of one that turns with
         # the nut's random yaw, where a few degrees of yaw error move the nut ring by 1 mm per degree
-        turn = -g
         q_place = top_down_quat(0.0)
-        c, s = np.cos(turn), np.sin(turn)
-        offset = (grasp - nut)[:2]
-        offset = np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]])
+        offset = (rot_z(-g) @ (grasp - nut))[:2]  # the nut, from the grasp, once the gripper turned by -g
         peg = scene.body_pose(f"peg{self.nut}")[0]
         over = np.r_[peg[:2] + offset, grasp[2]]
         return [
