@@ -131,7 +131,7 @@ class Task:
     ``templates``: instruction templates formatted with the keyword arguments :meth:`reset` returns.
     ``expert_version``: raised whenever the scripted expert (or the reset it sees) changes, so demos
     recorded by an older expert are told apart (stored with every recorded demo; ``act3d benchmark``
-    records again instead of reusing them).
+    refuses to reuse them, naming the mismatch).
     """
 
     name: ClassVar[str] = ""
