@@ -62,5 +62,12 @@ def run_jobs(
     ctx = mp.get_context("spawn")
     n = min(workers, len(jobs))
     threads = max(1, (os.cpu_count() or 1) // n)
-    with ctx.Pool(n, initializer=_init, initargs=(config, shared_values, threads)) as pool:
+    pool = ctx.Pool(n, initializer=_init, initargs=(config, shared_values, threads))
+    try:
         yield from progress_bar(pool.imap(fn, jobs), total=len(jobs), desc=desc, unit="ep")
+        pool.close()  # workers exit on their own and release what they hold (semaphores: no leak warning)
+    except BaseException:  # an error, Ctrl-C or a consumer that stopped early
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
