@@ -119,3 +119,29 @@ def test_resolve_pretrained_model_layouts_and_error(tmp_path):
     assert resolve_pretrained_model(tmp_path / "run") == model.resolve()
     with pytest.raises(FileNotFoundError, match="no config.json"):
         resolve_pretrained_model(tmp_path)
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid
+
+
+def test_stale_temporaries_of_interrupted_writes_are_removed_at_the_next_save(tmp_path):
+    root = tmp_path / "checkpoints"
+    root.mkdir()
+    dead = _dead_pid()
+    stale = [root / f".000004.{dead}.k2j3x1", root / ".000002.q8w7e6r5"]  # a dead writer's; the older naming
+    for folder in stale:
+        (folder / "pretrained_model").mkdir(parents=True)
+    os.symlink("000004", root / f".last.{dead}")
+    live = root / f".000006.{os.getpid()}.a1b2c3"  # a writer still running (this process): kept
+    live.mkdir()
+    (root / "notes.txt").write_text("mine")  # not a temporary of ours: kept
+    model = tiny_model()
+    save_checkpoint(tmp_path, 8, model, stepped_optimizer(model), {})
+    assert sorted(p.name for p in root.iterdir()) == sorted([live.name, "notes.txt", "000008", "last"])
+    assert ckpt_module.remove_stale_temporaries(root) == []  # nothing left to remove

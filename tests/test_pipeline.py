@@ -5,7 +5,7 @@ import json
 import pytest
 
 from act3d.train.config import load_train_config
-from act3d.train.loop import train
+from act3d.train.loop import extend_run, train
 from act3d.workflows.evaluation import evaluate_checkpoint
 
 TINY = ["data.image_size=[64,64]", "data.val_fraction=0.0", "data.feature_cache=false", "model.backbone=none",
@@ -25,7 +25,7 @@ def test_demos_train_resume_evaluate(tmp_path):
     base = [f"output_dir={tmp_path / 'run'}", f'data.paths=["{demos}"]', *TINY]
     first = train(load_train_config("cpu-quickstart", [*base, "optim.steps=2"]))
     assert first.step == 2
-    resumed = train(load_train_config("cpu-quickstart", [*base, "optim.steps=4"]), resume=True)
+    resumed = train(extend_run(load_train_config("cpu-quickstart", [*base, "optim.steps=4"])), resume=True)
     assert resumed.step == 4
 
     report = evaluate_checkpoint(tmp_path / "run", ["reach_target"], tmp_path / "eval", episodes=1, max_keyposes=2)

@@ -3,6 +3,7 @@ schedule, feature cache, command line."""
 
 import collections
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -12,10 +13,10 @@ from fixtures_train import tiny_config, write_demos
 from act3d import cli
 from act3d.model import Act3D
 from act3d.policy import Act3DPolicy
-from act3d.train.checkpoint import latest_checkpoint, list_checkpoints
+from act3d.train.checkpoint import latest_checkpoint, list_checkpoints, read_train_config
 from act3d.train.config import ConfigError, TrainConfig
 from act3d.train.data import prepare_data
-from act3d.train.loop import train
+from act3d.train.loop import extend_run, resume_config, train
 from act3d.train.optim import learning_rate
 from act3d.train.sampling import StepBatches, sampling_groups
 from act3d.train.validation import evaluate
@@ -73,21 +74,59 @@ def test_end_to_end_train_checkpoint_resume_evaluate(tmp_path, demos):
     assert expected <= tags
 
 
-def test_resume_is_exact(tmp_path, demos):
-    """2N steps straight == N steps + resume + N steps: same losses, same weights (N = 3, mid-epoch)."""
+def _interrupt_after(out, step: int) -> None:
+    """Leave ``out`` as a run killed right after writing checkpoint ``step``: later checkpoints gone."""
+    for later in list_checkpoints(out):
+        if int(later.name) > step:
+            shutil.rmtree(later)
+    (out / "checkpoints" / "last").unlink()
+
+
+def test_resume_in_the_middle_of_the_cosine_decay_is_exact(tmp_path, demos):
+    """A run interrupted at step 3 of 6 (learning rate mid-decay) and resumed == the run straight:
+    same losses, same weights."""
     train_file, _ = demos
-    extra = ("data.augment=true", "optim.steps=6", "optim.warmup_steps=2", "optim.schedule=cosine",
+    extra = ("data.augment=true", "optim.steps=6", "optim.warmup_steps=1", "optim.schedule=cosine",
              "checkpoint.every=3", "log.every=4")
     straight = train(tiny_config(train_file, tmp_path / "a", *extra))
-    half = tiny_config(train_file, tmp_path / "b", *extra)
-    half.optim.steps = 3
-    first = train(half)
-    half.optim.steps = 6
-    resumed = train(half, resume=True)
-    assert first.losses == straight.losses[:3]  # seeded: the same run twice is the same
+    config = tiny_config(train_file, tmp_path / "b", *extra)
+    assert 0.1 * config.optim.lr < learning_rate(3, config) < 0.9 * config.optim.lr  # mid-decay
+    train(config)
+    _interrupt_after(tmp_path / "b", 3)
+    resumed = train(config, resume=True)
     assert resumed.losses == straight.losses[3:]
     a, b = weights(straight.model), weights(resumed.model)
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_changing_the_cosine_length_on_resume_is_refused_and_extend_restarts_it(tmp_path, demos, capsys):
+    train_file, _ = demos
+    extra = ("optim.warmup_steps=1", "optim.schedule=cosine", "checkpoint.every=2")
+    out = tmp_path / "run"
+    config = tiny_config(train_file, out, "optim.steps=4", *extra)
+    train(config)
+    longer = tiny_config(train_file, out, "optim.steps=8", *extra)
+    with pytest.raises(ConfigError, match=r"optim\.steps=8: .*optim\.steps=4.*--extend"):
+        train(longer, resume=True)
+    extended = extend_run(longer)
+    assert extended.optim.restart_step == 4 and longer.optim.restart_step == 0  # a copy
+    assert learning_rate(3, config) < 0.3 * config.optim.lr  # the 4-step run ended low ...
+    assert learning_rate(4, extended) == extended.optim.lr  # ... the extension restarts at lr ...
+    rates = [learning_rate(s, extended) for s in range(4, 8)]
+    assert rates == sorted(rates, reverse=True) and rates[-1] < 0.2 * extended.optim.lr  # ... and decays again
+    capsys.readouterr()
+    result = train(extended, resume=True)
+    assert result.step == 8 and "extending the run at step 4 to 8" in capsys.readouterr().out
+    saved = TrainConfig.from_dict(read_train_config(result.checkpoint))
+    assert saved.optim.restart_step == 4 and saved.optim.steps == 8
+    # the extended run, interrupted at step 6 and resumed as saved, continues exactly
+    _interrupt_after(out, 6)
+    again = train(resume_config(out), resume=True)
+    assert again.losses == result.losses[2:]
+    a, b = weights(result.model), weights(again.model)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(ConfigError, match="more steps than the checkpoint's 8"):
+        extend_run(resume_config(out))
 
 
 def test_resume_rejects_a_changed_config_and_fresh_runs_refuse_old_output(tmp_path, demos):
@@ -184,7 +223,11 @@ def test_command_line(tmp_path, demos, capsys):
     assert cli.main(["train", "--config", str(path), "--out", str(out), "--set", "optim.steps=2"]) == 0
     assert latest_checkpoint(out).name == "000002"
     assert "checkpoints ->" in capsys.readouterr().out
-    assert cli.main(["train", "--resume", "--out", str(out), "--set", "optim.steps=3"]) == 0
+    assert cli.main(["train", "--resume", "--out", str(out), "--set", "optim.steps=3"]) == 0  # constant rate
     assert latest_checkpoint(out).name == "000003"
+    assert cli.main(["train", "--resume", "--extend", "--out", str(out), "--set", "optim.steps=4"]) == 0
+    assert latest_checkpoint(out).name == "000004"
+    assert cli.main(["train", "--extend", "--out", str(out), "--set", "optim.steps=5"]) == 2
+    assert "--extend: needs --resume" in capsys.readouterr().err
     assert cli.main(["train", "--config", str(path), "--set", "optim.lrr=1"]) == 2
     assert "optim.lrr" in capsys.readouterr().err

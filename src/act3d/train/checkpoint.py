@@ -7,9 +7,11 @@
         001000/ ...
         last -> 001000          (a relative symlink; a text file holding "001000" where links fail)
 
-A checkpoint is assembled in a hidden temporary folder beside its final name and renamed into place,
-so a reader sees a whole checkpoint or none. The learning rate is a pure function of the step
-(:func:`act3d.train.optim.learning_rate`), so there is no scheduler state beyond ``training_step.json``.
+A checkpoint is assembled in a hidden temporary folder beside its final name (``.<step>.<pid>.<random>``)
+and renamed into place, so a reader sees a whole checkpoint or none; what an interrupted write leaves
+behind is removed at the next save or resume (:func:`remove_stale_temporaries`). The learning rate is a
+pure function of the step (:func:`act3d.train.optim.learning_rate`), so there is no scheduler state beyond
+``training_step.json``.
 """
 
 from __future__ import annotations
@@ -95,8 +97,9 @@ def save_checkpoint(
     ``keep_last`` (0 = keep all). ``model`` is the bare model (not a DDP wrapper). Returns its folder."""
     root = checkpoints_dir(output_dir)
     root.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(root)
     final = root / f"{step:06d}"
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=root))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.{os.getpid()}.", dir=root))
     try:
         model.save_pretrained(tmp / PRETRAINED)
         state = tmp / TRAINING_STATE
@@ -130,6 +133,42 @@ def _point_last(root: Path, name: str) -> None:
     if last.is_dir() and not last.is_symlink():  # never replace a real folder
         raise FileExistsError(f"{last}: is a folder, expected a link or pointer file")
     os.replace(tmp, last)
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` runs on this machine (this process counts)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def remove_stale_temporaries(root: str | os.PathLike) -> list[Path]:
+    """Delete what interrupted checkpoint writes left in ``root`` (a checkpoints folder): the hidden
+    ``.<step>.<pid>.<random>`` folders and ``.last.<pid>`` links of writers no longer running (and
+    ``.<step>.<random>`` folders of the older naming, without a pid). Returns what was removed."""
+    removed = []
+    root = Path(root)
+    if not root.is_dir():
+        return removed
+    for entry in root.iterdir():
+        parts = entry.name.split(".")
+        if len(parts) < 3 or parts[0] or not parts[1].isdigit() and parts[1] != LAST:
+            continue  # not ours: only ".<digits>.*" and ".last.*"
+        pid = int(parts[2]) if parts[2].isdigit() and (len(parts) > 3 or parts[1] == LAST) else None
+        if pid is not None and _running(pid):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+        removed.append(entry)
+    return removed
 
 
 def read_step(checkpoint: str | os.PathLike) -> int:

@@ -77,6 +77,9 @@ class OptimConfig:
     """AdamW (paper: lr 1e-4, weight decay 5e-4), per-process batch size, total steps.
 
     warmup_steps: linear warm-up from 0; schedule: "constant" or "cosine" (to 0 at ``steps``).
+    restart_step: cosine only: the step from which the cosine runs (from ``lr`` down to 0 at ``steps``);
+    0 = from the end of the warm-up. ``act3d train --resume --extend`` sets it to the resume step when a
+    run is extended to more steps (the steps before it ran under the checkpoint's own schedule).
     grad_clip: max global gradient norm (0 = off). bf16: autocast in bfloat16 — "auto" = on for CUDA,
     off on CPU; "on" forces it on either device; "off" = float32.
     """
@@ -89,6 +92,7 @@ class OptimConfig:
     steps: int = 200_000
     warmup_steps: int = 0
     schedule: str = "constant"
+    restart_step: int = 0
     grad_clip: float = 1.0
     bf16: str = "auto"
 
@@ -165,11 +169,13 @@ class TrainConfig(typed_config.TypedConfig):
         for name in ("lr", "batch_size", "steps"):
             if getattr(o, name) <= 0:
                 raise ConfigError(f"optim.{name}={getattr(o, name)}: must be > 0")
-        for name in ("weight_decay", "warmup_steps", "grad_clip"):
+        for name in ("weight_decay", "warmup_steps", "grad_clip", "restart_step"):
             if getattr(o, name) < 0:
                 raise ConfigError(f"optim.{name}={getattr(o, name)}: must be >= 0")
         if o.schedule not in SCHEDULES:
             raise ConfigError(f"optim.schedule={o.schedule!r}: must be one of {SCHEDULES}")
+        if o.restart_step >= o.steps:
+            raise ConfigError(f"optim.restart_step={o.restart_step}: must be below optim.steps={o.steps}")
         if o.bf16 not in BF16_MODES:
             raise ConfigError(f"optim.bf16={o.bf16!r}: must be one of {BF16_MODES}")
         for name in ("every", "val_every"):

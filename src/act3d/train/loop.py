@@ -8,7 +8,10 @@ Reproducible and exactly resumable: model initialisation follows ``seed``; the s
 seeded permutation per epoch and batch ``s`` of rank ``r`` is a pure function of (seed, s, r); the
 dataset's own draws are functions of (seed, epoch, index); the ghost points of step ``s`` on rank
 ``r`` come from a generator re-seeded with (seed, r, s); the learning rate is a function of ``s``.
-So N steps + ``resume`` + N steps gives the same losses and weights as 2N steps straight.
+So a run interrupted at step N and resumed gives the same losses and weights as the run straight.
+Resuming continues the checkpoint's run: a changed ``optim.steps`` is refused where the learning rate
+depends on it (cosine), unless the run is extended (:func:`extend_run`, ``--extend``: the cosine restarts
+at the resume step, logged).
 
 Multi-GPU / multi-node: run under ``torchrun`` (DDP; NCCL on CUDA, gloo on CPU). ``optim.batch_size``
 is per process; each rank draws a disjoint share of every global batch.
@@ -45,7 +48,9 @@ from act3d.train.checkpoint import (
     latest_checkpoint,
     list_checkpoints,
     load_checkpoint,
+    read_step,
     read_train_config,
+    remove_stale_temporaries,
     save_checkpoint,
 )
 from act3d.train.config import ConfigError, TrainConfig, apply_overrides, config_differences
@@ -57,8 +62,8 @@ from act3d.train.sampling import StepBatches, make_loader, sampling_groups, stre
 from act3d.train.validation import error_floats, validate_and_log
 
 # fields that may change between a run and its resumption (everything else must match the checkpoint)
-RESUMABLE_CHANGES = ("optim.steps", "log.", "checkpoint.", "output_dir", "data.num_workers", "data.cache_dir",
-                     "data.in_memory")
+RESUMABLE_CHANGES = ("optim.steps", "optim.restart_step", "log.", "checkpoint.", "output_dir", "data.num_workers",
+                     "data.cache_dir", "data.in_memory")
 
 
 @dataclass
@@ -92,6 +97,37 @@ def resume_config(output_dir: str | os.PathLike, overrides: list[str] | None = N
     return config
 
 
+def extend_run(config: TrainConfig) -> TrainConfig:
+    """``act3d train --resume --extend``: the config that continues ``output_dir``'s latest checkpoint to a
+    larger ``optim.steps`` with a defined schedule change. A cosine restarts at the checkpoint's step
+    (``optim.restart_step``), from ``optim.lr`` down to 0 at the new ``optim.steps``; a constant rate,
+    which does not depend on ``optim.steps``, is unchanged (the run continues exactly)."""
+    ckpt = latest_checkpoint(config.output_dir)
+    if ckpt is None:
+        raise FileNotFoundError(f"{checkpoints_dir(config.output_dir)}: no checkpoint to extend")
+    step = read_step(ckpt)
+    if config.optim.steps <= step:
+        raise ConfigError(f"optim.steps={config.optim.steps}: --extend needs more steps than the checkpoint's {step}")
+    config = copy.deepcopy(config)
+    if config.optim.schedule == "cosine":
+        config.optim.restart_step = step
+    return config
+
+
+def _check_schedule(saved: TrainConfig, config: TrainConfig, step: int) -> None:
+    """Resuming at ``step`` must continue the checkpoint's learning-rate schedule, unless it was extended
+    there (:func:`extend_run`): a cosine depends on ``optim.steps``, so a changed step count would jump."""
+    if config.optim.schedule != "cosine" or config.optim.restart_step == step > 0:
+        return
+    old, new = saved.optim, config.optim
+    if (old.steps, old.restart_step) != (new.steps, new.restart_step):
+        raise ConfigError(
+            f"optim.steps={new.steps}: the checkpoint's run has optim.steps={old.steps} "
+            f"(optim.restart_step={old.restart_step}) and its cosine learning rate depends on them (step {step}: "
+            f"{learning_rate(step, saved):.2e}, here {learning_rate(step, config):.2e}); resume with the same "
+            f"values to continue the same run, or add --extend to restart the cosine at step {step}")
+
+
 def _check_resume(config: TrainConfig, resume: bool) -> Path | None:
     out = Path(config.output_dir)
     if not resume:
@@ -107,6 +143,7 @@ def _check_resume(config: TrainConfig, resume: bool) -> Path | None:
     if changed:
         raise ConfigError(f"resume: the config differs from the checkpoint's in {', '.join(changed)} "
                           f"(only {', '.join(RESUMABLE_CHANGES)} may change)")
+    _check_schedule(saved, config, read_step(ckpt))
     return ckpt
 
 
@@ -163,6 +200,8 @@ def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: D
 
 def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext) -> TrainResult:
     out = Path(config.output_dir)
+    if d.main and ckpt is not None:
+        remove_stale_temporaries(checkpoints_dir(out))
     t = build_training(config, data, ckpt, d)
     model, optimizer, start, bf16, caches = t.model, t.optimizer, t.start, t.bf16, t.caches
     total, log_every = config.optim.steps, config.log.every
@@ -179,6 +218,11 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
             f"{', bf16' if bf16 else ''}\n  checkpoints -> {checkpoints_dir(out)}\n"
             f"  TensorBoard -> {out / 'logs'} (tensorboard --logdir {out / 'logs'})"
         )
+        if ckpt is not None and config.optim.schedule == "cosine" and config.optim.restart_step == start > 0:
+            saved = TrainConfig.from_dict(read_train_config(ckpt))
+            tqdm.write(f"act3d train: extending the run at step {start} to {total}: the cosine learning rate restarts "
+                       f"at {learning_rate(start, config):.2e} (the checkpoint's schedule: "
+                       f"{learning_rate(start, saved):.2e}) and decays to 0 at step {total}")
     result = TrainResult(checkpoint=ckpt, step=start, config=config, model=model)
     sums: dict[str, float] = {}  # per-step values summed since the last log
     count, seen, tick = 0, 0, time.perf_counter()

@@ -11,12 +11,14 @@ from act3d.train.config import TrainConfig
 
 
 def learning_rate(step: int, config: TrainConfig) -> float:
-    """Learning rate of optimizer step ``step`` (0-based): linear warm-up, then constant or cosine to 0."""
+    """Learning rate of optimizer step ``step`` (0-based): linear warm-up, then constant, or a cosine from
+    ``lr`` at ``max(warmup_steps, restart_step)`` to 0 at ``steps``."""
     o = config.optim
     if step < o.warmup_steps:
         return o.lr * (step + 1) / o.warmup_steps
     if o.schedule == "cosine":
-        progress = (step - o.warmup_steps) / max(1, o.steps - o.warmup_steps)
+        begin = max(o.warmup_steps, o.restart_step)
+        progress = max(0, step - begin) / max(1, o.steps - begin)
         return o.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
     return o.lr
 
