@@ -3,7 +3,7 @@
     <output_dir>/checkpoints/
         000500/
             pretrained_model/   config.json  model.safetensors     (Act3D.from_pretrained / Act3DPolicy)
-            training_state/     optimizer.pt  rng_state.pt  training_step.json  train_config.json
+            training_state/     optimizer.pt  rng_state.pt  training_step.json (step, world_size)  train_config.json
         001000/ ...
         last -> 001000          (a relative symlink; a text file holding "001000" where links fail)
 
@@ -92,9 +92,11 @@ def save_checkpoint(
     optimizer: torch.optim.Optimizer,
     train_config: dict[str, Any],
     keep_last: int = 0,
+    world_size: int = 1,
 ) -> Path:
     """Write checkpoint ``step`` atomically, point ``last`` at it, delete all but the newest
-    ``keep_last`` (0 = keep all). ``model`` is the bare model (not a DDP wrapper). Returns its folder."""
+    ``keep_last`` (0 = keep all). ``model`` is the bare model (not a DDP wrapper); ``world_size``: the
+    run's number of processes (saved with the step). Returns its folder."""
     root = checkpoints_dir(output_dir)
     root.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(root)
@@ -106,7 +108,7 @@ def save_checkpoint(
         state.mkdir()
         torch.save(optimizer.state_dict(), state / OPTIMIZER_FILE)
         torch.save(_rng_state(), state / RNG_FILE)
-        (state / STEP_FILE).write_text(json.dumps({"step": step}) + "\n")
+        (state / STEP_FILE).write_text(json.dumps({"step": step, "world_size": world_size}) + "\n")
         (state / TRAIN_CONFIG_FILE).write_text(json.dumps(train_config, indent=2) + "\n")
         usual_modes(tmp)
         replace_directory(tmp, final)
@@ -173,6 +175,11 @@ def remove_stale_temporaries(root: str | os.PathLike) -> list[Path]:
 
 def read_step(checkpoint: str | os.PathLike) -> int:
     return int(json.loads((Path(checkpoint) / TRAINING_STATE / STEP_FILE).read_text())["step"])
+
+
+def read_world_size(checkpoint: str | os.PathLike) -> int | None:
+    """The number of processes that trained ``checkpoint``; None for checkpoints older than this field."""
+    return json.loads((Path(checkpoint) / TRAINING_STATE / STEP_FILE).read_text()).get("world_size")
 
 
 def read_train_config(checkpoint: str | os.PathLike) -> dict[str, Any]:

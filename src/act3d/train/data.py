@@ -29,33 +29,37 @@ class TrainData:
     bounds: WorkspaceBounds
 
 
-def _check_files(config: TrainConfig) -> None:
+def _open_files(config: TrainConfig, name: str) -> list[DemoReader]:
+    """A reader of each file in ``data.<name>`` (paths or val_paths), every demo checked (the reader's one check
+    of a stored demo: a file ``act3d data validate`` rejects raises DataError here, before any work) and matched
+    against the config's cameras and image size. The readers are shared by the bounds and the datasets, so
+    each demo is checked once."""
     d = config.data
-    if not d.paths:
-        raise ConfigError("data.paths: no training demo file given")
     H, W = d.image_size
-    for name in ("paths", "val_paths"):
-        for i, path in enumerate(getattr(d, name)):
-            if not Path(path).is_file():
-                raise ConfigError(f"data.{name}[{i}]={path!r}: no such file")
-            with DemoReader(path) as reader:
-                for view in reader:
-                    missing = [c for c in d.cameras if c not in view.cameras]
-                    if missing:
-                        raise ConfigError(f"data.cameras: {view.where} has no camera {missing} (has {view.cameras})")
-                    for cam in d.cameras:
-                        if view.image_size(cam) != (H, W):
-                            h, w = view.image_size(cam)
-                            raise ConfigError(
-                                f"data.image_size={[H, W]}: {view.where} camera {cam!r} images are {h}x{w} "
-                                f"(set data.image_size=[{h}, {w}] or re-import the data at {H}x{W})"
-                            )
+    readers = []
+    for i, path in enumerate(getattr(d, name)):
+        if not Path(path).is_file():
+            raise ConfigError(f"data.{name}[{i}]={path!r}: no such file")
+        reader = DemoReader(path)
+        readers.append(reader)
+        for view in reader:
+            missing = [c for c in d.cameras if c not in view.cameras]
+            if missing:
+                raise ConfigError(f"data.cameras: {view.where} has no camera {missing} (has {view.cameras})")
+            for cam in d.cameras:
+                if view.image_size(cam) != (H, W):
+                    h, w = view.image_size(cam)
+                    raise ConfigError(
+                        f"data.image_size={[H, W]}: {view.where} camera {cam!r} images are {h}x{w} "
+                        f"(set data.image_size=[{h}, {w}] or re-import the data at {H}x{W})"
+                    )
+    return readers
 
 
-def _check_bounds(config: TrainConfig) -> WorkspaceBounds:
+def _check_bounds(config: TrainConfig, readers: list[DemoReader]) -> WorkspaceBounds:
     """Explicit model bounds must contain every training end-effector position."""
     m = config.model
-    tight = compute_bounds(config.data.paths, margin=0.0)
+    tight = compute_bounds(readers, margin=0.0)
     lower, upper = np.array(m.workspace_lower), np.array(m.workspace_upper)
     if np.any(tight.lower < lower):
         raise ConfigError(f"model.workspace_lower={list(m.workspace_lower)}: excludes training positions down to "
@@ -76,21 +80,23 @@ def prepare_data(config: TrainConfig) -> TrainData:
     workspace bounds into ``config.model`` (and cameras, image size into ``model.extra``), build the
     datasets and the deterministic train / validation split. Mutates ``config``."""
     config.validate()
-    _check_files(config)
     d, m = config.data, config.model
+    if not d.paths:
+        raise ConfigError("data.paths: no training demo file given")
+    readers, val_readers = _open_files(config, "paths"), _open_files(config, "val_paths")
     if d.auto_bounds:
-        bounds = compute_bounds(d.paths, margin=d.bounds_margin)
+        bounds = compute_bounds(readers, margin=d.bounds_margin)
         m.workspace_lower = tuple(float(v) for v in bounds.lower)
         m.workspace_upper = tuple(float(v) for v in bounds.upper)
     else:
-        bounds = _check_bounds(config)
+        bounds = _check_bounds(config, readers)
     m.validate()
     m.extra.update(cameras=list(d.cameras), image_size=list(d.image_size), workspace_bounds=bounds.to_dict())
     augment = None
     if d.augment:
         center = tuple(float(v) for v in bounds.center) if d.max_yaw > 0 else None
         augment = AugmentConfig(scale_range=tuple(d.scale_range), max_yaw=d.max_yaw, yaw_center=center)
-    train = KeyposeDataset(d.paths, d.cameras, augment, d.keyposes_per_item, config.seed, d.in_memory)
+    train = KeyposeDataset(readers, d.cameras, augment, d.keyposes_per_item, config.seed, d.in_memory)
     offsets = np.cumsum([0] + [len(r) for r in train.readers])
     train_indices, val_indices, val = list(range(len(train))), [], None
     if d.val_fraction > 0:
@@ -100,10 +106,10 @@ def prepare_data(config: TrainConfig) -> TrainData:
         if not train_indices or not val_indices:
             raise ConfigError(f"data.val_fraction={d.val_fraction}: leaves {len(train_indices)} training and "
                               f"{len(val_indices)} validation samples from {offsets[-1]} demos")
-        val = train if augment is None else KeyposeDataset(d.paths, d.cameras, None, d.keyposes_per_item,
+        val = train if augment is None else KeyposeDataset(readers, d.cameras, None, d.keyposes_per_item,
                                                            config.seed, d.in_memory)
     elif d.val_paths:
-        val = KeyposeDataset(d.val_paths, d.cameras, None, d.keyposes_per_item, config.seed, d.in_memory)
+        val = KeyposeDataset(val_readers, d.cameras, None, d.keyposes_per_item, config.seed, d.in_memory)
         val_indices = list(range(len(val)))
     return TrainData(train, train_indices, val, val_indices, bounds)
 

@@ -1,9 +1,11 @@
 """One process's place in a DDP run (rank, world, device), set up under ``torchrun``, and the collectives
-the loop needs (mean of logged values, replica check)."""
+the loop needs (mean of logged values, replica check, a long wait for one rank's work)."""
 
 from __future__ import annotations
 
+import datetime
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -42,6 +44,27 @@ def setup_distributed(config: TrainConfig) -> DistContext:
     if cuda:
         torch.cuda.set_device(local)
     return DistContext(dist.get_rank(), dist.get_world_size(), torch.device(f"cuda:{local}" if cuda else "cpu"), owns)
+
+
+# How long the other ranks wait for rank 0's one-off work (the feature-cache build: hours for a large demo set).
+# The process group's own timeout (torch's default: 30 min for gloo, 10 min for NCCL) keeps guarding
+# every other collective, so a hung step is still noticed.
+MAIN_WORK_TIMEOUT = datetime.timedelta(hours=24)
+
+
+def on_main_while_others_wait(d: DistContext, work: Callable[[], None]) -> None:
+    """Run ``work`` on rank 0 while the other ranks wait, up to :data:`MAIN_WORK_TIMEOUT`, on a barrier of
+    their own gloo group (formed before the work starts, so forming it cannot time out either)."""
+    if d.world == 1:
+        work()
+        return
+    group = dist.new_group(backend="gloo", timeout=MAIN_WORK_TIMEOUT)
+    try:
+        if d.main:
+            work()
+        dist.barrier(group=group)
+    finally:
+        dist.destroy_process_group(group)
 
 
 def mean_over_ranks(values: dict[str, float], d: DistContext) -> dict[str, float]:

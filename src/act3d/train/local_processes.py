@@ -14,8 +14,9 @@ from __future__ import annotations
 import os
 import uuid
 
+from act3d.train.checkpoint import latest_checkpoint
 from act3d.train.config import ConfigError, TrainConfig
-from act3d.train.loop import TrainResult, train
+from act3d.train.loop import TrainResult, check_resume_world, train
 
 
 def _worker(config: dict, resume: bool, threads: int) -> TrainResult:
@@ -36,6 +37,9 @@ def train_in_processes(config: TrainConfig, processes: int, resume: bool = False
         return train(config, resume=resume)
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         raise ConfigError(f"--procs={processes}: already running under torchrun (WORLD_SIZE is set)")
+    latest = latest_checkpoint(config.output_dir) if resume else None
+    if latest is not None:  # here, as one line, rather than from inside every process
+        check_resume_world(latest, processes)
     from torch.distributed.launcher.api import LaunchConfig, elastic_launch
 
     launch = LaunchConfig(min_nodes=1, max_nodes=1, nproc_per_node=processes, run_id=uuid.uuid4().hex,

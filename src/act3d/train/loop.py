@@ -50,12 +50,19 @@ from act3d.train.checkpoint import (
     load_checkpoint,
     read_step,
     read_train_config,
+    read_world_size,
     remove_stale_temporaries,
     save_checkpoint,
 )
 from act3d.train.config import ConfigError, TrainConfig, apply_overrides, config_differences
 from act3d.train.data import TrainData, batch_to_model, prepare_data
-from act3d.train.distributed import DistContext, check_replicas, mean_over_ranks, setup_distributed
+from act3d.train.distributed import (
+    DistContext,
+    check_replicas,
+    mean_over_ranks,
+    on_main_while_others_wait,
+    setup_distributed,
+)
 from act3d.train.features import BackboneFeatureCache
 from act3d.train.optim import build_optimizer, learning_rate, use_bf16
 from act3d.train.sampling import StepBatches, make_loader, sampling_groups, stream_seed
@@ -128,7 +135,9 @@ def _check_schedule(saved: TrainConfig, config: TrainConfig, step: int) -> None:
             f"values to continue the same run, or add --extend to restart the cosine at step {step}")
 
 
-def _check_resume(config: TrainConfig, resume: bool) -> Path | None:
+def check_resume(config: TrainConfig, resume: bool, world_size: int) -> Path | None:
+    """The checkpoint to resume from (None for a fresh run), after checking that ``config`` may resume
+    it with ``world_size`` processes; raises :class:`ConfigError` naming what differs."""
     out = Path(config.output_dir)
     if not resume:
         if list_checkpoints(out):
@@ -144,7 +153,18 @@ def _check_resume(config: TrainConfig, resume: bool) -> Path | None:
         raise ConfigError(f"resume: the config differs from the checkpoint's in {', '.join(changed)} "
                           f"(only {', '.join(RESUMABLE_CHANGES)} may change)")
     _check_schedule(saved, config, read_step(ckpt))
+    check_resume_world(ckpt, world_size)
     return ckpt
+
+
+def check_resume_world(ckpt: Path, world_size: int) -> None:
+    """Resuming ``ckpt`` needs the number of processes that trained it (older checkpoints: unknown, allowed)."""
+    trained_by = read_world_size(ckpt)
+    if trained_by is not None and trained_by != world_size:
+        raise ConfigError(
+            f"resume: {ckpt} was trained by {trained_by} process(es), this run has {world_size}; the global batch "
+            f"(optim.batch_size per process) and the sample order depend on it, so resume with {trained_by} "
+            "(act3d train --procs / torchrun) or start a new run")
 
 
 def train(config: TrainConfig, resume: bool = False) -> TrainResult:
@@ -154,7 +174,7 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     """
     config = copy.deepcopy(config)
     data = prepare_data(config)
-    ckpt = _check_resume(config, resume)
+    ckpt = check_resume(config, resume, int(os.environ.get("WORLD_SIZE", "1")))
     d = setup_distributed(config)
     try:
         return _run(config, data, ckpt, d)
@@ -258,7 +278,7 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
             check_replicas(model, d)
             if d.main:
                 result.checkpoint = save_checkpoint(out, done, model, optimizer, config.to_dict(),
-                                                    config.checkpoint.keep_last)
+                                                    config.checkpoint.keep_last, world_size=d.world)
             if d.world > 1:
                 dist.barrier()
         result.step = done
@@ -297,7 +317,8 @@ def train_step(model: Act3D, ddp: torch.nn.Module, optimizer: torch.optim.Optimi
 
 
 def _build_caches(config: TrainConfig, data: TrainData, model: Act3D, d: DistContext):
-    """(train cache, validation cache), both None unless ``data.feature_cache``; rank 0 computes."""
+    """(train cache, validation cache), both None unless ``data.feature_cache``; rank 0 computes while the
+    others wait (as long as it takes: :func:`on_main_while_others_wait`)."""
     if not config.data.feature_cache:
         return None, None
     root = Path(config.data.cache_dir or Path(config.output_dir) / "feature_cache")
@@ -307,13 +328,14 @@ def _build_caches(config: TrainConfig, data: TrainData, model: Act3D, d: DistCon
         val_cache = train_cache
     elif data.val is not None:
         val_cache = BackboneFeatureCache(data.val, root, config.model, config.data.image_size, config.data.in_memory)
-    if d.main:
+
+    def build() -> None:
         everything = data.train_indices + (data.val_indices if val_cache is train_cache else [])
         train_cache.build(model.backbone, everything, d.device, progress=True)
         if val_cache is not None and val_cache is not train_cache:
             val_cache.build(model.backbone, data.val_indices, d.device, progress=True)
-    if d.world > 1:
-        dist.barrier()
+
+    on_main_while_others_wait(d, build)
     if config.data.in_memory:
         _preload(train_cache, val_cache, data, d)
     return train_cache, val_cache
