@@ -106,13 +106,20 @@ class Act3DPolicy:
         ).to(self.device)
 
     @torch.no_grad()
-    def predict_batch(self, observations: Sequence[Observation], with_stages: bool = False) -> list[Keypose]:
-        """One keypose per observation. ``with_stages`` adds per-stage ghost points/scores to ``info``."""
+    def predict_batch(self, observations: Sequence[Observation], with_stages: bool = False,
+                      seeds: Sequence[int] | None = None) -> list[Keypose]:
+        """One keypose per observation. ``with_stages`` adds per-stage ghost points/scores to ``info``.
+        ``seeds``: one ghost-point seed per observation, each sampled as if it were alone (its keypose then
+        does not depend on the rest of the batch, nor on earlier calls); None = the episode's generator."""
         if len(observations) == 0:
             raise ObservationError("observations: empty batch")
+        if seeds is not None and len(seeds) != len(observations):
+            raise ObservationError(f"seeds: {len(seeds)} seeds for {len(observations)} observations")
         start = time.perf_counter()
         inputs = self.inputs(observations)
-        out = self.model(inputs, num_ghost_points=self.num_ghost_points, generator=self.generator)
+        generator = self.generator if seeds is None else [
+            torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
+        out = self.model(inputs, num_ghost_points=self.num_ghost_points, generator=generator)
         seconds = time.perf_counter() - start
         keyposes = []
         for b in range(len(observations)):

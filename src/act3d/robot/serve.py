@@ -1,10 +1,19 @@
 """``act3d serve CHECKPOINT``: an Act3D policy behind a WebSocket, msgpack messages (schema in :mod:`act3d.robot.wire`).
 
-One model per process; connections are served by one thread each and inference is serialised by a lock, so
-several clients may connect at once. A malformed request gets an error response naming the field and the
-connection stays open; a message over ``max_size`` bytes closes that connection with code 1009
-("message too big"); a missing or wrong token is refused at the handshake with HTTP 401. The server
-listens on 127.0.0.1 unless given another host. SIGINT / SIGTERM close every connection and exit with 0.
+One model per process; each connection is served by its own thread, which decodes and validates its
+requests, fits the views to the model's resolution, runs the workspace check and encodes the instruction
+(:meth:`PolicyServer._prepare`) in parallel with other connections and with inference. Prepared requests
+go to one inference thread that runs them in batches (:meth:`PolicyServer._batch_loop`): a batch closes
+``batch_window_s`` after its first request was queued, as soon as it holds ``max_batch`` requests, or as
+soon as every connected client has a request in it; it runs as one ``predict_batch`` and each answer goes
+back to its own connection. If the batch fails, its requests run one by one, so one bad request fails
+alone. Each request samples its ghost points from the policy's seed as if it ran alone, so an answer
+depends on its observation only, not on batching or on other clients.
+
+A malformed request gets an error response naming the field and the connection stays open; a message
+over ``max_size`` bytes closes that connection with code 1009 ("message too big"); a missing, wrong or
+repeated token is refused at the handshake with HTTP 401. The server listens on 127.0.0.1 unless given
+another host. SIGINT / SIGTERM close every connection and exit with 0.
 """
 
 from __future__ import annotations
@@ -13,8 +22,10 @@ import hmac
 import logging
 import threading
 import time
-from dataclasses import asdict, replace
+from collections import deque
+from dataclasses import asdict, dataclass, field, replace
 from http import HTTPStatus
+from typing import Any
 
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import Server, ServerConnection, serve
@@ -24,9 +35,13 @@ from act3d.policy import Act3DPolicy
 from act3d.robot import wire
 from act3d.robot.sensors import WorkspaceCheck, check_workspace
 from act3d.robot.wire import DEFAULT_HOST, DEFAULT_MAX_SIZE, DEFAULT_PORT
+from act3d.types import Keypose, Observation
 from act3d.views import fit_view
 
 log = logging.getLogger("act3d.robot.serve")
+
+DEFAULT_MAX_BATCH = 16  # requests per predict_batch; 1 = no batching (one inference at a time)
+DEFAULT_BATCH_WINDOW_S = 0.005  # how long a batch waits for more requests after its first one
 
 
 def model_workspace(policy: Act3DPolicy, **limits) -> WorkspaceCheck:
@@ -35,31 +50,60 @@ def model_workspace(policy: Act3DPolicy, **limits) -> WorkspaceCheck:
     return WorkspaceCheck(tuple(cfg.workspace_lower), tuple(cfg.workspace_upper), **limits)
 
 
+@dataclass
+class _Job:
+    """One prepared ``predict`` request on its way through the inference thread (times: perf_counter s)."""
+
+    obs: Observation
+    request_id: Any
+    inside: float | None
+    received: float
+    queued: float
+    done: threading.Event = field(default_factory=threading.Event)
+    keypose: Keypose | None = None
+    error: Exception | None = None
+    started: float = 0.0
+    finished: float = 0.0
+    batch_size: int = 0
+
+
 class PolicyServer:
     """Serve ``policy`` on ws://host:port (``port=0`` picks a free port; see :attr:`port` after :meth:`start`).
 
     token: shared secret clients send as ``Authorization: Bearer <token>`` (None = no authentication).
     max_size: largest accepted message in bytes. workspace: scene checks (None = none).
     fit: how cameras of another aspect ratio reach the model's resolution (:func:`act3d.views.fit_view`).
+    max_batch: most requests per inference (1 = no batching). batch_window_s: how long a batch waits for
+    more requests after its first one (seconds).
     """
 
     def __init__(self, policy: Act3DPolicy, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  token: str | None = None, max_size: int = DEFAULT_MAX_SIZE,
-                 workspace: WorkspaceCheck | None = None, fit: str = "crop"):
+                 workspace: WorkspaceCheck | None = None, fit: str = "crop",
+                 max_batch: int = DEFAULT_MAX_BATCH, batch_window_s: float = DEFAULT_BATCH_WINDOW_S):
         if fit not in ("crop", "resize"):
             raise ConfigError(f"fit: expected 'crop' or 'resize', got {fit!r}")
         if max_size <= 0:
             raise ConfigError(f"max_size: expected a positive number of bytes, got {max_size}")
         if token is not None and not token:
             raise ConfigError("token: empty (give None for no authentication)")
+        if not (isinstance(max_batch, int) and max_batch >= 1):
+            raise ConfigError(f"max_batch: expected an integer >= 1, got {max_batch!r}")
+        if not 0 <= batch_window_s <= 1:
+            raise ConfigError(f"batch_window_s: expected seconds in [0, 1], got {batch_window_s!r}")
         self.policy = policy
         self.host, self._port = host, port
         self.token = token
         self.max_size = max_size
         self.workspace = workspace
         self.fit = fit
-        self._lock = threading.Lock()
+        self.max_batch, self.batch_window_s = max_batch, batch_window_s
         self._server: Server | None = None
+        self._cond = threading.Condition()  # guards the fields below
+        self._pending: deque[_Job] = deque()
+        self._clients = 0
+        self._closing = False
+        self._batcher: threading.Thread | None = None
 
     # -- lifecycle --------------------------------------------------------------------------------
 
@@ -88,9 +132,16 @@ class PolicyServer:
         self._server.serve_forever()
 
     def shutdown(self) -> None:
-        """Stop accepting, close open connections (code 1001), wait for their handlers. Idempotent."""
+        """Stop accepting, close open connections (code 1001), wait for their handlers, then stop the
+        inference thread once it has answered every queued request. Idempotent."""
         if self._server is not None:
             self._server.shutdown()
+        with self._cond:
+            self._closing = True
+            self._cond.notify_all()
+            batcher = self._batcher
+        if batcher is not None:
+            batcher.join()
 
     def __enter__(self) -> PolicyServer:
         return self.start() if self._server is None else self
@@ -103,24 +154,36 @@ class PolicyServer:
     def _authenticate(self, connection: ServerConnection, request):
         if self.token is None:
             return None
-        header = request.headers.get("Authorization", "")
+        headers = request.headers.get_all("Authorization")
+        header = headers[0] if len(headers) == 1 else ""
         given = header[len("Bearer "):] if header.startswith("Bearer ") else ""
         if hmac.compare_digest(given.encode(), self.token.encode()):
             return None
-        problem = "wrong" if given else "missing"
+        problem = (f"{len(headers)} Authorization headers" if len(headers) > 1 else "wrong" if given
+                   else "missing")
         log.warning("refused %s: %s token", connection.remote_address, problem)
-        return connection.respond(HTTPStatus.UNAUTHORIZED, f"token: {problem} (send 'Authorization: Bearer <token>')\n")
+        return connection.respond(HTTPStatus.UNAUTHORIZED,
+                                  f"token: {problem} (send one 'Authorization: Bearer <token>')\n")
 
     def _handle(self, connection: ServerConnection) -> None:
         peer = connection.remote_address
         log.info("client %s connected", peer)
+        with self._cond:
+            self._clients += 1
         try:
             for message in connection:
-                connection.send(self.answer(message))
+                received = time.perf_counter()
+                request = self._unpack(message)
+                message = None  # the raw bytes are not needed any more: one copy of the arrays from here on
+                connection.send(self._respond(request, received))
         except ConnectionClosed as closed:
             log.info("client %s: connection closed (%s)", peer, closed)
         else:
             log.info("client %s disconnected", peer)
+        finally:
+            with self._cond:
+                self._clients -= 1
+                self._cond.notify_all()  # a batch waiting for this client need not wait any more
 
     def info(self) -> dict:
         """What a client needs to know: cameras, resolution, workspace, limits."""
@@ -130,33 +193,40 @@ class PolicyServer:
             "image_size": list(self.policy.image_size), "workspace_lower": list(cfg.workspace_lower),
             "workspace_upper": list(cfg.workspace_upper), "max_size": self.max_size, "fit": self.fit,
             "workspace_check": asdict(self.workspace) if self.workspace else None,
+            "max_instruction_chars": wire.MAX_INSTRUCTION_CHARS, "max_camera_pixels": wire.MAX_CAMERA_PIXELS,
+            "max_batch": self.max_batch, "batch_window_s": self.batch_window_s,
         }
 
     def answer(self, message: bytes | str) -> bytes:
-        """One request (msgpack bytes) -> one response (msgpack bytes). Never raises."""
-        start = time.perf_counter()
+        """One request (msgpack bytes) -> one response (msgpack bytes). Never raises; may be called from
+        several threads at once (their requests are batched)."""
+        received = time.perf_counter()
+        return self._respond(self._unpack(message), received)
+
+    @staticmethod
+    def _unpack(message: bytes | str) -> Any:
+        """msgpack -> the request object, or the :class:`FieldError` refusing it (answered by :meth:`_respond`)."""
+        try:
+            return wire.unpack(message)
+        except FieldError as err:
+            return err
+
+    def _respond(self, request: Any, received: float) -> bytes:
+        """A decoded request (or the error decoding it) -> response bytes. Never raises."""
         request_id = None
         try:
-            request = wire.decode_request(wire.unpack(message))
+            if isinstance(request, Exception):
+                raise request
+            request = wire.decode_request(request)
             request_id = request.get("id")
             if request["type"] == "info":
                 return wire.pack({**self.info(), "id": request_id})
-            obs = wire.decode_observation(request)
-            missing = [c for c in self.policy.cameras if c not in obs.cameras]
-            if missing:
-                raise FieldError("cameras", f"missing {missing} (the model uses {self.policy.cameras}, "
-                                            f"got {list(obs.cameras)})")
-            obs = replace(obs, cameras={c: fit_view(obs.cameras[c], self.policy.image_size, self.fit)
-                                        for c in self.policy.cameras})
-            inside = check_workspace(obs, self.workspace) if self.workspace else None
-            decoded = time.perf_counter()
-            with self._lock:
-                acquired = time.perf_counter()
-                keypose = self.policy.predict(obs)
-            done = time.perf_counter()
-            timing = {"decode_s": decoded - start, "wait_s": acquired - decoded, "inference_s": done - acquired,
-                      "server_s": done - start}
-            return wire.pack(wire.keypose_response(keypose, timing, request_id, workspace_inside_fraction=inside))
+            job = self._prepare(request, received)
+            self._run(job)
+            timing = {"decode_s": job.queued - received, "wait_s": job.started - job.queued,
+                      "inference_s": job.finished - job.started, "server_s": time.perf_counter() - received}
+            return wire.pack(wire.keypose_response(job.keypose, timing, request_id,
+                                                   workspace_inside_fraction=job.inside, batch_size=job.batch_size))
         except Exception as err:  # every failure becomes a response; the connection keeps serving
             response = wire.error_response(err, request_id)
             if response["error"]["code"] == "internal":
@@ -164,3 +234,75 @@ class PolicyServer:
             else:
                 log.info("request %r rejected: %s", request_id, err)
             return wire.pack(response)
+
+    # -- preparation (connection threads) and inference (one thread) --------------------------------
+
+    def _prepare(self, request: dict, received: float) -> _Job:
+        """Everything before inference, on the connection's thread: validate, fit the views to the model's
+        resolution, check the workspace, encode the instruction (into the text encoder's cache)."""
+        obs = wire.decode_observation(request)
+        missing = [c for c in self.policy.cameras if c not in obs.cameras]
+        if missing:
+            raise FieldError("cameras", f"missing {missing} (the model uses {self.policy.cameras}, "
+                                        f"got {list(obs.cameras)})")
+        obs = replace(obs, cameras={c: fit_view(obs.cameras[c], self.policy.image_size, self.fit)
+                                    for c in self.policy.cameras})
+        inside = check_workspace(obs, self.workspace) if self.workspace else None
+        self.policy.model.encode_instructions([obs.instruction])
+        return _Job(obs, request.get("id"), inside, received, time.perf_counter())
+
+    def _run(self, job: _Job) -> None:
+        """Queue ``job`` for the inference thread and wait for it; raises the job's error."""
+        with self._cond:
+            if self._closing:
+                raise RuntimeError("server shutting down")
+            if self._batcher is None:
+                self._batcher = threading.Thread(target=self._batch_loop, name="act3d-serve-inference",
+                                                 daemon=True)
+                self._batcher.start()
+            self._pending.append(job)
+            self._cond.notify_all()
+        job.done.wait()
+        if job.error is not None:
+            raise job.error
+
+    def _batch_loop(self) -> None:
+        """The inference thread: take batches from the queue until :meth:`shutdown` and the queue is empty."""
+        while True:
+            with self._cond:
+                while not self._pending and not self._closing:
+                    self._cond.wait()
+                if not self._pending:
+                    return
+                deadline = self._pending[0].queued + self.batch_window_s
+                while (len(self._pending) < min(self.max_batch, self._clients) and not self._closing
+                       and (remaining := deadline - time.perf_counter()) > 0):
+                    self._cond.wait(remaining)
+                batch = [self._pending.popleft() for _ in range(min(self.max_batch, len(self._pending)))]
+            try:
+                self._infer(batch)
+            finally:  # never leave a connection waiting, whatever happened
+                for job in batch:
+                    if not job.done.is_set():
+                        job.error = job.error or RuntimeError("inference thread failed")
+                        job.done.set()
+
+    def _infer(self, batch: list[_Job]) -> None:
+        """Run ``batch`` as one ``predict_batch``; if that fails, each job alone (so only bad ones fail)."""
+        groups = [batch]
+        while groups:
+            jobs = groups.pop(0)
+            started = time.perf_counter()
+            try:
+                keyposes = self.policy.predict_batch([j.obs for j in jobs], seeds=[self.policy.seed] * len(jobs))
+            except Exception as err:
+                if len(jobs) > 1:
+                    log.info("batch of %d failed (%s): running its requests one by one", len(jobs), err)
+                    groups.extend([j] for j in jobs)
+                    continue
+                keyposes = [None]
+                jobs[0].error = err
+            finished = time.perf_counter()
+            for job, keypose in zip(jobs, keyposes, strict=True):
+                job.keypose, job.started, job.finished, job.batch_size = keypose, started, finished, len(jobs)
+                job.done.set()

@@ -16,18 +16,25 @@ Requests (one msgpack map per WebSocket binary message)::
 
 Responses: ``{"ok": True, "type": ..., ...}`` (see :func:`keypose_response`, the server's info) or
 ``{"ok": False, "id": ..., "error": {"code", "field", "message"}}`` with ``code`` one of :data:`ERROR_CODES`.
+
+Limits (checked while decoding, so that no message makes the decoder allocate more than about twice its own
+size): :data:`MAX_DEPTH` levels of nesting, :data:`MAX_CONTAINERS` maps and arrays per message,
+:data:`MAX_CONTAINER_LEN` entries per map or array, :data:`MAX_STR_BYTES` per string, no msgpack extension
+types; an instruction of at most :data:`MAX_INSTRUCTION_CHARS` characters, an ``id`` of at most
+:data:`MAX_ID_CHARS`, cameras of at most :data:`MAX_CAMERA_PIXELS` pixels.
 """
 
 from __future__ import annotations
 
 import math
+import reprlib
 from typing import Any
 
 import msgpack
 import numpy as np
 
 from act3d import geometry
-from act3d.errors import FieldError, ObservationError, OutOfWorkspaceError
+from act3d.errors import FieldError, InputError, ObservationError, OutOfWorkspaceError
 from act3d.robot.sensors import DEPTH_UNITS, depth_to_metres, depth_to_millimetres
 from act3d.types import CameraObservation, Keypose, Observation
 from act3d.views import check_view
@@ -41,6 +48,16 @@ REQUEST_TYPES = ("info", "predict")
 ERROR_CODES = ("bad_message", "bad_request", "out_of_workspace", "internal")
 #: dtypes an array on the wire may have (little-endian or byte-order free).
 WIRE_DTYPES = tuple(np.dtype(t) for t in ("bool", "uint8", "uint16", "int32", "int64", "float32", "float64"))
+#: msgpack limits per message: nesting levels, maps + arrays, entries in one map / array, bytes in one string,
+#: dimensions of one array.
+MAX_DEPTH = 10
+MAX_CONTAINERS = 1024
+MAX_CONTAINER_LEN = 256
+MAX_STR_BYTES = 64 * 2**10
+MAX_ARRAY_DIMS = 8
+MAX_INSTRUCTION_CHARS = 1000  # characters; the text encoders truncate far below this (77 / 64 tokens)
+MAX_ID_CHARS = 128
+MAX_CAMERA_PIXELS = 3840 * 2160  # 4K UHD: larger frames are refused (crop / resize on the robot computer)
 _CAMERA_KEYS = ("rgb", "depth", "depth_unit", "intrinsics", "extrinsics")
 _PREDICT_KEYS = ("type", "id", "cameras", "instruction", "ee_position", "ee_quat", "gripper_open")
 
@@ -61,20 +78,85 @@ def _encode(obj: Any) -> Any:
     raise TypeError(f"cannot encode {type(obj).__name__}")
 
 
-def _decode(obj: dict) -> Any:
-    if obj.get("__ndarray__") is not True:
-        return obj
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = 60
+_REPR.maxlist = _REPR.maxdict = 8
+
+
+def _show(value: Any) -> str:
+    """A short repr for error messages (long strings and containers abbreviated)."""
+    return _REPR.repr(value)
+
+
+def _array(obj: dict, field: str) -> np.ndarray:
+    """An ``__ndarray__`` map -> a writable array, or :class:`FieldError` naming ``field``."""
+    dtype_name, shape, data = obj.get("dtype"), obj.get("shape"), obj.get("data")
+    if not isinstance(dtype_name, str) or not isinstance(shape, list) or not isinstance(data, bytes):
+        raise FieldError(field, "malformed array (needs dtype: str, shape: list of ints, data: bin), got "
+                                f"dtype {_show(dtype_name)}, shape {_show(shape)}, data {type(data).__name__}")
     try:
-        dtype = np.dtype(obj["dtype"])
-        shape = tuple(int(s) for s in obj["shape"])
-        data = obj["data"]
-    except (KeyError, TypeError, ValueError) as err:
-        raise FieldError("message", f"malformed array (needs dtype, shape, data): {err}") from None
-    if dtype not in WIRE_DTYPES or dtype.byteorder == ">":
-        raise FieldError("message", f"array dtype {obj['dtype']!r} not allowed ({[d.str for d in WIRE_DTYPES]})")
-    if not isinstance(data, bytes) or any(s < 0 for s in shape) or len(data) != math.prod(shape) * dtype.itemsize:
-        raise FieldError("message", f"array data does not hold shape {list(shape)} of {dtype}")
+        dtype = np.dtype(dtype_name) if len(dtype_name) <= 16 else None
+    except Exception:  # numpy parses dtype strings with several exception types
+        dtype = None
+    if dtype is None or dtype not in WIRE_DTYPES or dtype.byteorder == ">":
+        raise FieldError(field, f"array dtype {_show(dtype_name)} not allowed ({[d.str for d in WIRE_DTYPES]})")
+    if (len(shape) > MAX_ARRAY_DIMS
+            or not all(isinstance(n, int) and not isinstance(n, bool) and 0 <= n < 2**31 for n in shape)):
+        raise FieldError(field, f"array shape {_show(shape)}: expected at most {MAX_ARRAY_DIMS} integers "
+                                "in [0, 2^31)")
+    if len(data) != math.prod(shape) * dtype.itemsize:
+        raise FieldError(field, f"array data ({len(data)} bytes) does not hold shape {shape} of {dtype}")
     return np.frombuffer(data, dtype=dtype).reshape(shape).copy()  # writable, owned
+
+
+def _child(path: str, key: Any) -> str:
+    """The field name of ``key`` under ``path``: ``instruction``, ``cameras['front']``, ``cameras['front'].rgb``,
+    ``ee_position[2]`` (list indices are int; map keys str, or anything else msgpack allows, shown as repr)."""
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    short = isinstance(key, str) and len(key) <= 100
+    if path == "cameras":
+        return f"cameras[{key!r}]" if short else f"cameras[{_show(key)}]"
+    name = key if short else _show(key)
+    return name if path == "message" else f"{path}.{name}"
+
+
+def _decode_arrays(root: Any) -> Any:
+    """Replace every ``__ndarray__`` map in ``root`` by its array (field named by its path) and refuse
+    nesting deeper than :data:`MAX_DEPTH`. Iterative: the walk itself cannot overflow the stack."""
+    def convert(value, path):
+        if isinstance(value, dict) and value.get("__ndarray__") is True:
+            return _array(value, path)
+        return value
+
+    root = convert(root, "message")
+    stack = [(root, "message", 1)]
+    while stack:
+        node, path, depth = stack.pop()
+        if not isinstance(node, dict | list):
+            continue
+        if depth > MAX_DEPTH:
+            raise FieldError(path, f"nested deeper than {MAX_DEPTH} levels")
+        items = node.items() if isinstance(node, dict) else enumerate(node)
+        for key, value in list(items):
+            field = _child(path, key)
+            node[key] = value = convert(value, field)
+            stack.append((value, field, depth + 1))
+    return root
+
+
+class _ContainerCounter:
+    """msgpack ``object_hook`` / ``list_hook``: refuses the message at its :data:`MAX_CONTAINERS` + 1-th map
+    or array, while it is being decoded (before a flood of tiny containers can fill the memory)."""
+
+    def __init__(self):
+        self.count = 0
+
+    def __call__(self, container):
+        self.count += 1
+        if self.count > MAX_CONTAINERS:
+            raise FieldError("message", f"more than {MAX_CONTAINERS} maps and arrays")
+        return container
 
 
 def pack(obj: Any) -> bytes:
@@ -83,15 +165,29 @@ def pack(obj: Any) -> bytes:
 
 
 def unpack(data: bytes) -> Any:
-    """msgpack bytes -> object; raises :class:`FieldError` (field ``message``) on anything undecodable."""
+    """msgpack bytes -> object (``__ndarray__`` maps as arrays). Raises :class:`FieldError`: field ``message``
+    on anything undecodable or over the module's limits, the array's path (``cameras['front'].rgb``) for a
+    malformed array map."""
     if not isinstance(data, bytes):
         raise FieldError("message", f"expected a binary msgpack message, got {type(data).__name__}")
+    count = _ContainerCounter()
     try:
-        return msgpack.unpackb(data, object_hook=_decode, raw=False)
+        obj = msgpack.unpackb(data, raw=False, object_hook=count, list_hook=count, max_str_len=MAX_STR_BYTES,
+                              max_array_len=MAX_CONTAINER_LEN, max_map_len=MAX_CONTAINER_LEN, max_ext_len=0,
+                              strict_map_key=False)  # other keys (int, bytes) are refused naming the field
     except FieldError:
         raise
+    except msgpack.StackError:
+        raise FieldError("message", f"nested too deep (the limit is {MAX_DEPTH} levels)") from None
+    except ValueError as err:
+        if "exceeds max_" in str(err):
+            raise FieldError("message", f"over a size limit ({err}; limits: {MAX_CONTAINER_LEN} entries per map "
+                                        f"or array, {MAX_STR_BYTES} bytes per string, no extension types)"
+                             ) from None
+        raise FieldError("message", f"not valid msgpack (ValueError: {err})") from None
     except Exception as err:  # msgpack raises several unrelated types for corrupt input
         raise FieldError("message", f"not valid msgpack ({type(err).__name__}: {err})") from None
+    return _decode_arrays(obj)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -99,58 +195,86 @@ def unpack(data: bytes) -> Any:
 # ----------------------------------------------------------------------------------------------
 
 
+def _unknown_keys(msg: dict, known: tuple[str, ...], parent: str) -> None:
+    """Refuse the first key of ``msg`` (of any type msgpack allows) not in ``known``, naming it under ``parent``."""
+    unknown = sorted((k for k in msg if k not in known), key=repr)
+    if unknown:
+        hint = " (keys must be msgpack str, not bin)" if isinstance(unknown[0], bytes) else ""
+        raise FieldError(_child(parent, unknown[0]), f"unknown field{hint} (expected {list(known)})")
+
+
 def _vector(msg: dict, key: str, n: int) -> np.ndarray:
+    """``msg[key]``: n finite numbers (a list of int / float, or a numeric array) -> (n,) float64."""
     value = msg.get(key)
     if value is None:
         raise FieldError(key, "missing")
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise FieldError(key, f"expected {n} numbers, got {type(value).__name__}") from None
+    numeric = (isinstance(value, np.ndarray) and value.dtype.kind in "iuf") or (
+        isinstance(value, list | tuple) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value))
+    if not numeric:
+        raise FieldError(key, f"expected {n} finite numbers, got {_show(value)}")
+    arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise FieldError(key, f"expected {n} finite numbers, got {np.asarray(value).tolist()}")
+        raise FieldError(key, f"expected {n} finite numbers, got {_show(arr.tolist())}")
     return arr
 
 
 def _camera(name: str, cam: Any) -> CameraObservation:
+    """One camera map -> a :class:`CameraObservation` checked by :func:`act3d.views.check_view`."""
     field = f"cameras[{name!r}]"
     if not isinstance(cam, dict):
-        raise FieldError(field, f"expected a map with {list(_CAMERA_KEYS)}")
-    unknown = sorted(set(cam) - set(_CAMERA_KEYS))
-    if unknown:
-        raise FieldError(f"{field}.{unknown[0]}", f"unknown field (expected {list(_CAMERA_KEYS)})")
+        raise FieldError(field, f"expected a map with {list(_CAMERA_KEYS)}, got {type(cam).__name__}")
+    _unknown_keys(cam, _CAMERA_KEYS, field)
     for key in _CAMERA_KEYS:
         if key not in cam:
             raise FieldError(f"{field}.{key}", "missing")
     for key in ("rgb", "depth", "intrinsics", "extrinsics"):
         if not isinstance(cam[key], np.ndarray):
             raise FieldError(f"{field}.{key}", f"expected a numpy array, got {type(cam[key]).__name__}")
+    for key, channels in (("rgb", 3), ("depth", 1)):
+        if cam[key].size > MAX_CAMERA_PIXELS * channels:
+            raise FieldError(f"{field}.{key}", f"shape {list(cam[key].shape)}: over {MAX_CAMERA_PIXELS} pixels; "
+                                               "crop or resize on the robot (act3d.views.fit_view)")
+    if not isinstance(cam["depth_unit"], str):
+        raise FieldError(f"{field}.depth_unit",
+                         f"expected one of {list(DEPTH_UNITS)}, got {_show(cam['depth_unit'])}")
+    if cam["extrinsics"].shape != (4, 4):  # check_view's rigid-transform test accepts stacks (..., 4, 4)
+        raise FieldError(f"{field}.extrinsics",
+                         f"expected a (4, 4) T_world_camera, got shape {list(cam['extrinsics'].shape)}")
     depth = depth_to_metres(cam["depth"], cam["depth_unit"], f"{field}.depth")
     K, T = cam["intrinsics"].astype(np.float64), cam["extrinsics"].astype(np.float64)
     return check_view(CameraObservation(rgb=cam["rgb"], depth=depth, intrinsics=K, extrinsics=T), field)
 
 
 def decode_request(msg: Any) -> dict:
-    """Validate a request's envelope: a map with a known ``type``. Returns it."""
+    """Validate a request's envelope: a map with a known ``type`` and an optional ``id`` (int or short str)."""
     if not isinstance(msg, dict):
         raise FieldError("message", f"expected a msgpack map, got {type(msg).__name__}")
-    if msg.get("type") not in REQUEST_TYPES:
-        raise FieldError("type", f"expected one of {list(REQUEST_TYPES)}, got {msg.get('type')!r}")
+    kind = msg.get("type")
+    if not isinstance(kind, str) or kind not in REQUEST_TYPES:
+        raise FieldError("type", f"expected one of {list(REQUEST_TYPES)}, got {_show(kind)}")
+    request_id = msg.get("id")
+    if not (request_id is None or (isinstance(request_id, int) and not isinstance(request_id, bool))
+            or (isinstance(request_id, str) and len(request_id) <= MAX_ID_CHARS)):
+        raise FieldError("id", f"expected an integer or a string of at most {MAX_ID_CHARS} characters, "
+                               f"got {_show(request_id)}")
     return msg
 
 
 def decode_observation(msg: dict) -> Observation:
     """A ``predict`` request -> :class:`Observation` (depth in float32 metres, cameras at their own resolution).
     Raises :class:`FieldError` naming the first bad field."""
-    unknown = sorted(set(msg) - set(_PREDICT_KEYS))
-    if unknown:
-        raise FieldError(unknown[0], f"unknown field (expected {list(_PREDICT_KEYS)})")
+    _unknown_keys(msg, _PREDICT_KEYS, "message")
     cameras = msg.get("cameras")
     if not isinstance(cameras, dict) or not cameras:
-        raise FieldError("cameras", "expected a non-empty map of camera name -> view")
+        raise FieldError("cameras", f"expected a non-empty map of camera name -> view, got {_show(cameras)}")
+    for name in cameras:
+        if not isinstance(name, str) or not name or len(name) > 100:
+            raise FieldError(_child("cameras", name), "camera names must be strings of 1 to 100 characters")
     instruction = msg.get("instruction")
     if not isinstance(instruction, str) or not instruction.strip():
-        raise FieldError("instruction", f"expected a non-empty string, got {instruction!r}")
+        raise FieldError("instruction", f"expected a non-empty string, got {_show(instruction)}")
+    if len(instruction) > MAX_INSTRUCTION_CHARS:
+        raise FieldError("instruction", f"{len(instruction)} characters, over the limit of {MAX_INSTRUCTION_CHARS}")
     ee_position = _vector(msg, "ee_position", 3)
     ee_quat = _vector(msg, "ee_quat", 4)
     if not geometry.is_unit_quat(ee_quat, atol=1e-2):
@@ -159,9 +283,9 @@ def decode_observation(msg: dict) -> Observation:
     if isinstance(grip, bool):
         grip = float(grip)
     if not isinstance(grip, int | float) or not 0.0 <= grip <= 1.0:
-        raise FieldError("gripper_open", f"expected a number in [0, 1] (1 = open), got {grip!r}")
+        raise FieldError("gripper_open", f"expected a number in [0, 1] (1 = open), got {_show(grip)}")
     return Observation(
-        cameras={str(name): _camera(str(name), cam) for name, cam in cameras.items()},
+        cameras={name: _camera(name, cam) for name, cam in cameras.items()},
         instruction=instruction, ee_position=ee_position, ee_quat=geometry.quat_normalize(ee_quat),
         gripper_open=float(grip),
     )
@@ -213,19 +337,22 @@ def keypose_response(keypose: Keypose, timing: dict, request_id: Any = None, **e
 
 
 def decode_keypose(response: dict) -> Keypose:
-    """A ``predict`` response -> :class:`Keypose`; ``info`` holds the timing and the probabilities."""
+    """A ``predict`` response -> :class:`Keypose`; ``info`` holds the timing, the probabilities, the workspace
+    inside fraction and the size of the batch the server ran it in."""
     kp = response["keypose"]
     info = {k: kp[k] for k in ("gripper_open_probability", "ignore_collisions_probability")}
     info["timing"] = dict(response.get("timing", {}))
     info["workspace_inside_fraction"] = response.get("workspace_inside_fraction")
+    info["batch_size"] = response.get("batch_size")
     return Keypose(position=np.asarray(kp["position"], dtype=np.float64), quat=np.asarray(kp["quat"], np.float64),
                    gripper_open=bool(kp["gripper_open"]), ignore_collisions=bool(kp["ignore_collisions"]), info=info)
 
 
 def error_response(err: Exception, request_id: Any = None) -> dict:
     """An exception -> an error response. :class:`FieldError` / :class:`ObservationError` name their field
-    (``bad_request``, ``out_of_workspace``, or ``bad_message`` for undecodable bytes); anything else is ``internal``."""
-    if isinstance(err, ObservationError):
+    (``bad_request``, ``out_of_workspace``, or ``bad_message`` for undecodable bytes); an :class:`InputError`
+    (the model refusing a batch element, e.g. no valid depth) is ``bad_request``; anything else is ``internal``."""
+    if isinstance(err, ObservationError | InputError):
         field = getattr(err, "field", None) or str(err).split(":", 1)[0]
         code = "out_of_workspace" if isinstance(err, OutOfWorkspaceError) else (
             "bad_message" if field == "message" else "bad_request")
