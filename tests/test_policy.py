@@ -67,6 +67,25 @@ def test_predict_returns_a_valid_keypose_and_is_reproducible(policy):
     assert staged[0].info["stages"][0]["ghost_points"].shape == (100, 3)
 
 
+def test_bf16_autocast_is_off_on_cpu_by_default_and_close_to_fp32_when_forced(policy):
+    from act3d.errors import ConfigError
+
+    assert policy.bf16 is False  # "auto" on a CPU
+    forced = Act3DPolicy(policy.model, bf16="on")
+    assert forced.bf16 is True
+    obs = make_observation()
+    policy.reset()
+    fp32 = policy.predict_batch([obs], with_stages=True)[0]
+    bf16 = forced.predict_batch([obs], with_stages=True)[0]
+    # same seed, same ghost points; the scores are computed in bf16 (not bit-identical), the keypose is valid
+    assert np.array_equal(fp32.info["stages"][0]["ghost_points"], bf16.info["stages"][0]["ghost_points"])
+    assert not np.array_equal(fp32.info["stages"][0]["scores"], bf16.info["stages"][0]["scores"])
+    assert np.allclose(fp32.info["stages"][0]["scores"], bf16.info["stages"][0]["scores"], atol=0.1)
+    assert geometry.is_unit_quat(bf16.quat) and np.all(np.isfinite(bf16.position))
+    with pytest.raises(ConfigError, match="bf16='fast'"):
+        Act3DPolicy(policy.model, bf16="fast")
+
+
 @pytest.mark.parametrize(
     "change,message",
     [

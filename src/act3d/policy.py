@@ -22,6 +22,7 @@ import torch
 from act3d import geometry
 from act3d.errors import ConfigError, ObservationError
 from act3d.model import Act3D, Act3DInputs
+from act3d.model.precision import use_bf16
 from act3d.types import Keypose, Observation
 from act3d.views import check_view, view_tensors
 
@@ -32,6 +33,7 @@ class Act3DPolicy:
     cameras: names in the model's order; image_size: (H, W) the model was trained at.
     num_ghost_points: total inference ghost points (default: the config's evaluation count).
     seed: ghost-point sampling seed; the sampler is re-seeded at :meth:`reset` for reproducible episodes.
+    bf16: autocast in bfloat16 ("auto" = on CUDA, off on CPU; "on"; "off"), as training's ``optim.bf16``.
     """
 
     def __init__(
@@ -42,6 +44,7 @@ class Act3DPolicy:
         num_ghost_points: int | None = None,
         device: str | torch.device = "cpu",
         seed: int = 0,
+        bf16: str = "auto",
     ):
         extra = model.config.extra
         self.cameras = list(cameras or extra.get("cameras") or [])
@@ -53,6 +56,7 @@ class Act3DPolicy:
         self.image_size = (int(size[0]), int(size[1]))
         self.model = model.to(device).eval()
         self.device = torch.device(device)
+        self.bf16 = use_bf16(bf16, self.device)
         self.num_ghost_points = num_ghost_points
         self.seed = seed
         self.reset()
@@ -119,7 +123,8 @@ class Act3DPolicy:
         inputs = self.inputs(observations)
         generator = self.generator if seeds is None else [
             torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
-        out = self.model(inputs, num_ghost_points=self.num_ghost_points, generator=generator)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            out = self.model(inputs, num_ghost_points=self.num_ghost_points, generator=generator)
         seconds = time.perf_counter() - start
         keyposes = []
         for b in range(len(observations)):

@@ -26,7 +26,7 @@ from .attention import Context, CrossAttentionStack
 from .backbones import build_backbone, build_open_clip_rn50
 from .config import Act3DConfig, ConfigError
 from .fpn import COARSE_STRIDE, FINE_STRIDE, CoarseFineFPN, FineFeatures
-from .ghost_points import clamp_to_box, sample_in_ball, sample_in_box
+from .ghost_points import Generators, clamp_to_box, sample_in_ball, sample_in_box
 from .language import build_text_encoder
 from .lifting import crop_to_box, lift_tokens
 from .rope3d import Rotary3D
@@ -256,14 +256,15 @@ class Act3D(nn.Module):
         inputs: Act3DInputs,
         target_position: torch.Tensor | None = None,
         num_ghost_points: int | None = None,
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
         backbone_features: list[torch.Tensor] | None = None,
     ) -> Act3DOutput:
         """Predict the next keypose.
 
         target_position (B, 3): the true position; in training mode with ``anchor_to_ground_truth`` the
         fine stages are centred on it. num_ghost_points: total over stages (default: the config's
-        training or evaluation count, by ``self.training``). generator: seeds ghost point sampling.
+        training or evaluation count, by ``self.training``). generator: seeds ghost point sampling (one
+        for the batch, or one per element: :mod:`act3d.model.ghost_points`).
         backbone_features: the frozen backbone's maps for ``inputs.rgb`` flattened to (B * n_cam, ...),
         precomputed (feature cache): the backbone is skipped.
         """

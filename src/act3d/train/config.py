@@ -24,9 +24,9 @@ from typing import Any
 
 from act3d import typed_config
 from act3d.model.config import Act3DConfig, ConfigError
+from act3d.model.precision import BF16_MODES
 from act3d.typed_config import STRICT, CommaList
 
-BF16_MODES = ("auto", "on", "off")
 SCHEDULES = ("constant", "cosine")
 DEVICES = ("auto", "cpu", "cuda")
 

@@ -43,6 +43,7 @@ from torch.profiler import record_function
 from tqdm import tqdm
 
 from act3d.model import Act3D, act3d_loss
+from act3d.model.precision import use_bf16
 from act3d.train.checkpoint import (
     checkpoints_dir,
     latest_checkpoint,
@@ -64,7 +65,7 @@ from act3d.train.distributed import (
     setup_distributed,
 )
 from act3d.train.features import BackboneFeatureCache
-from act3d.train.optim import build_optimizer, learning_rate, use_bf16
+from act3d.train.optim import build_optimizer, learning_rate
 from act3d.train.sampling import StepBatches, make_loader, sampling_groups, stream_seed
 from act3d.train.validation import error_floats, validate_and_log
 

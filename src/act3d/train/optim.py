@@ -1,4 +1,4 @@
-"""The optimiser (AdamW, decay on weight matrices only), the learning-rate schedule and the bf16 switch."""
+"""The optimiser (AdamW, decay on weight matrices only) and the learning-rate schedule."""
 
 from __future__ import annotations
 
@@ -30,10 +30,3 @@ def build_optimizer(model: Act3D, config: TrainConfig) -> torch.optim.AdamW:
     no_decay = [p for p in params if p.ndim < 2]
     groups = [{"params": decay, "weight_decay": config.optim.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
     return torch.optim.AdamW(groups, lr=config.optim.lr)
-
-
-def use_bf16(mode: str, device: torch.device) -> bool:
-    """"auto": bf16 on CUDA (when supported), fp32 on CPU; "on": bf16 anywhere; "off": fp32."""
-    if mode == "auto":
-        return device.type == "cuda" and torch.cuda.is_bf16_supported()
-    return mode == "on"
