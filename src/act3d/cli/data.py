@@ -32,6 +32,14 @@ def register(subparsers) -> None:
         "--velocity-threshold", type=float, default=0.1, help="keypose joint-speed threshold, rad/s"
     )
     p.add_argument("--cooldown", type=int, default=4, help="steps between velocity keyposes")
+    p.add_argument(
+        "--default-ignore-collisions",
+        type=int,
+        choices=(0, 1),
+        default=0,
+        help="ignore_collisions stored for episodes that record none (upstream RLBench; PerAct's fork "
+        "records it): 0 = plan with collision checking (default), 1 = ignore collisions",
+    )
     p.set_defaults(func=_import_rlbench)
 
     p = sub.add_parser("viz", help="a demo's keyposes as a 3D path over its point cloud, its images at the keyposes")
@@ -95,8 +103,15 @@ def _import_rlbench(args: argparse.Namespace) -> int:
         task=args.task,
         all_frames=args.all_frames,
         keypose_config=KeyposeConfig(args.velocity_threshold, args.cooldown),
+        default_ignore_collisions=bool(args.default_ignore_collisions),
     )
     print(f"{args.dst}: wrote {len(summary.written)} demos, skipped {len(summary.skipped)} already imported")
+    if summary.ignore_collisions_defaulted:
+        print(
+            f"{args.dst}: {len(summary.ignore_collisions_defaulted)} of them record no ignore_collisions "
+            f"(upstream RLBench): stored {args.default_ignore_collisions} at every step "
+            "(set with --default-ignore-collisions)"
+        )
     return 0
 
 

@@ -7,25 +7,34 @@ datasets keep the descriptions in the ``variation<N>`` folder and the number in 
 ``<task>/variation<N>/episodes/episode<M>/`` or ``<task>/all_variations/episodes/episode<M>/``.
 
 Conversions, each tested:
-- Pickles are read with a restricted unpickler: RLBench's two classes map to plain stand-ins, a few
-  numpy reconstructors are allowed, anything else is refused with the class named.
+- Pickles are read by :mod:`act3d.data.rlbench_pickle`: restricted (RLBench's two classes map to plain
+  stand-ins, a few numpy reconstructors are allowed, anything else is refused with the class named)
+  and bounded by its ``MAX_*`` limits, so no allowed type can become a memory bomb.
+- Every field read is checked (type, shape, finite values) before numpy sees it; a malformed one
+  raises :class:`DataError` naming the episode, the observation and the field.
 - Depth PNG: RGB encodes a 24-bit integer ``R << 16 | G << 8 | B`` = round(d * (2^24 - 1)) with d the
   depth normalised over the camera's clip range; metres = near + d * (far - near), with near / far
-  from ``misc['<cam>_camera_near' / '_far']`` of that step's observation.
+  from ``misc['<cam>_camera_near' / '_far']`` of that step's observation. PNG sizes are checked
+  before decoding.
 - Cameras: ``misc['<cam>_camera_intrinsics']`` (3, 3) and ``misc['<cam>_camera_extrinsics']`` (4, 4,
   camera-to-world). PyRep's intrinsics have negative focal lengths: its camera frame is CoppeliaSim's
   (x left, y up, z forward). For each negative focal length we negate it and the matching camera axis
   (column of the rotation), which gives OpenCV axes and the same pixels.
 - Quaternions: ``gripper_pose`` is (x, y, z, qx, qy, qz, qw); RLBench is xyzw like this project, so
   the quaternion is copied unchanged (normalised).
+- ``ignore_collisions``: PerAct's RLBench fork records it in every observation; upstream RLBench's
+  ``Observation`` has no such attribute. An episode without it gets ``default_ignore_collisions``
+  (default False: upstream RLBench plans a waypoint with collision checking unless the task marks it
+  ``ignore_collision``, so checking is what most recorded steps did, and it is the safe value to
+  replay); :class:`ImportSummary` lists those episodes so the caller reports it once.
 """
 
 from __future__ import annotations
 
-import importlib
 import os
-import pickle
 import re
+import struct
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,61 +42,83 @@ import numpy as np
 from PIL import Image
 
 from act3d.data.keyposes import KeyposeConfig, detect_keyposes
-from act3d.data.schema import CameraFrames, DataError, Demo
+from act3d.data.rlbench_pickle import RLBenchDemo, RLBenchObservation, first_line, load_pickle
+from act3d.data.schema import CameraFrames, DataError, Demo, validate_demo
 from act3d.data.store import DemoReader, DemoWriter
-from act3d.geometry import quat_normalize
+from act3d.geometry import is_rigid_transform, quat_normalize
 from act3d.progress import progress_bar
 
 DEPTH_SCALE = 2**24 - 1
 
+MAX_FIELD_VALUES = 4096  # numbers in one observation field (gripper_pose, a misc matrix, ...)
+MAX_PNG_PIXELS = 4096 * 4096  # width x height of one PNG, read from its header before decoding
 
-class RLBenchDemo:
-    """Stand-in for ``rlbench.demo.Demo``: a list of observations in ``_observations``."""
+# ----------------------------------------------------------------------------------------------
+# Fields
+# ----------------------------------------------------------------------------------------------
 
-    @property
-    def observations(self) -> list:
-        return list(self.__dict__.get("_observations", []))
-
-
-class RLBenchObservation:
-    """Stand-in for ``rlbench.backend.observation.Observation`` (attributes restored from the pickle)."""
+_NUMBER_TYPES = (bool, int, float, np.bool_, np.integer, np.floating)
 
 
-_CLASSES = {
-    ("rlbench.demo", "Demo"): RLBenchDemo,
-    ("rlbench.backend.observation", "Observation"): RLBenchObservation,
-}
-_ALLOWED = {
-    ("numpy.core.multiarray", "_reconstruct"),
-    ("numpy.core.multiarray", "scalar"),
-    ("numpy.core.numeric", "_frombuffer"),
-    ("numpy", "ndarray"),
-    ("numpy", "dtype"),
-    ("copyreg", "_reconstructor"),
-    ("_codecs", "encode"),  # protocol-2 pickles encode bytes through it
-    ("builtins", "object"),
-}
+def _what(value) -> str:
+    """``value`` in a few words, for messages (never its repr: it may be huge)."""
+    if isinstance(value, np.ndarray):
+        return f"an array of shape {value.shape} dtype {value.dtype}"
+    name = type(value).__name__
+    article = "an" if name[0] in "aeiou" else "a"
+    return f"{article} {name} of {len(value)}" if isinstance(value, list | tuple) else f"{article} {name}"
 
 
-class _RestrictedUnpickler(pickle.Unpickler):
-    def find_class(self, module: str, name: str):
-        if (module, name) in _CLASSES:
-            return _CLASSES[module, name]
-        canonical = module.replace("numpy._core", "numpy.core", 1)  # pickles written by numpy >= 2
-        if (canonical, name) in _ALLOWED:
-            return getattr(importlib.import_module(canonical), name)
-        raise pickle.UnpicklingError(f"refusing to unpickle {module}.{name} (not an RLBench or numpy type)")
+def _plain_numbers(value) -> bool:
+    """True when ``value`` is a number, a numeric array or a list / tuple of those at most two levels
+    deep, with at most MAX_FIELD_VALUES numbers. Checked before numpy sees the value: numpy's shape
+    discovery walks shared references as a tree, so a 13 KB pickle could make it allocate gigabytes."""
+    count = 0
+    todo = [(value, 0)]
+    while todo:
+        item, level = todo.pop()
+        if isinstance(item, _NUMBER_TYPES):
+            count += 1
+        elif isinstance(item, np.ndarray):
+            if item.dtype.kind not in "biuf" or item.ndim > 2 - level:
+                return False
+            count += item.size
+        elif isinstance(item, list | tuple) and level < 2:
+            if count + len(item) > MAX_FIELD_VALUES:
+                return False
+            todo.extend((x, level + 1) for x in item)
+        else:
+            return False
+        if count > MAX_FIELD_VALUES:
+            return False
+    return True
 
 
-def load_pickle(path: Path, where: str):
-    """Unpickle an RLBench file with the restricted unpickler; errors name ``where`` and the file."""
-    try:
-        with open(path, "rb") as f:
-            return _RestrictedUnpickler(f).load()
-    except FileNotFoundError:
-        raise DataError(f"{where}: missing {path.name} ({path})") from None
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, TypeError, ValueError) as err:
-        raise DataError(f"{where}: cannot read {path}: {err}") from None
+def _numbers(value, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """One field -> float64 array of ``shape`` (``()``: one number, which may come as a size-1 array;
+    ``None``: any size). Raises :class:`DataError` starting with ``name`` for anything else."""
+    want = {(): "a number", (None,): "a vector of numbers"}.get(shape) or (
+        f"{shape[0]} numbers" if len(shape) == 1 else f"a {'x'.join(map(str, shape))} matrix of numbers"
+    )
+    arr = None
+    if _plain_numbers(value):
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (ValueError, TypeError, OverflowError):
+            arr = None
+    if arr is not None and shape == () and arr.size == 1:
+        arr = arr.reshape(())
+    if (
+        arr is None
+        or arr.ndim != len(shape)
+        or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=True))
+    ):
+        raise DataError(f"{name}: must be {want}, got {_what(value)}")
+    if shape == (None,) and arr.size == 0:
+        raise DataError(f"{name}: must be {want}, got an empty one")
+    if not np.all(np.isfinite(arr)):
+        raise DataError(f"{name}: has non-finite values")
+    return arr
 
 
 def decode_depth(png_rgb: np.ndarray, near: float, far: float) -> np.ndarray:
@@ -144,8 +175,10 @@ def _variation(episode: Path, where: str) -> int:
     path = episode / "variation_number.pkl"
     if path.exists():
         number = load_pickle(path, where)
-        if not isinstance(number, int | np.integer):
-            raise DataError(f"{where}: {path} must hold an int, got {type(number).__name__}")
+        if not isinstance(number, int | np.integer) or isinstance(number, bool | np.bool_):
+            raise DataError(f"{where}: {path.name}: must hold an int, got {_what(number)}")
+        if not 0 <= number < 2**31:
+            raise DataError(f"{where}: {path.name}: variation must lie in [0, 2**31), got {number}")
         return int(number)
     match = _VARIATION_DIR.match(episode.parent.parent.name)
     if match:
@@ -158,8 +191,12 @@ def _descriptions(episode: Path, where: str) -> list[str]:
         path = folder / "variation_descriptions.pkl"
         if path.exists():
             desc = load_pickle(path, where)
-            if not isinstance(desc, list | tuple) or not desc or not all(isinstance(s, str) for s in desc):
-                raise DataError(f"{where}: {path} must hold a non-empty list of strings")
+            if (
+                not isinstance(desc, list | tuple)
+                or not desc
+                or not all(isinstance(s, str) and s for s in desc)
+            ):
+                raise DataError(f"{where}: {path}: must hold a non-empty list of non-empty strings")
             return list(desc)
     raise DataError(
         f"{where}: missing variation_descriptions.pkl (looked in the episode and variation folders)"
@@ -167,19 +204,29 @@ def _descriptions(episode: Path, where: str) -> list[str]:
 
 
 def _load_png(path: Path, where: str, shape: tuple[int, int] | None) -> np.ndarray:
+    """(H, W, 3) uint8; the size is checked from the header (against MAX_PNG_PIXELS and ``shape``)
+    before any pixel is decoded."""
+    name = f"{where}: {path}"
+    if not path.is_file():
+        raise DataError(f"{name}: missing image" if not path.exists() else f"{name}: not a regular file")
     try:
-        with Image.open(path) as im:
-            arr = np.asarray(im.convert("RGB") if im.mode in ("RGBA", "P") else im)
-    except FileNotFoundError:
-        raise DataError(f"{where}: missing image {path}") from None
-    except OSError as err:
-        raise DataError(f"{where}: cannot read image {path}: {err}") from None
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(path, formats=["PNG"]) as im:
+                w, h = im.size
+                if w * h > MAX_PNG_PIXELS:
+                    raise DataError(f"{name}: {w}x{h} (WxH) is over the limit of {MAX_PNG_PIXELS:,} pixels")
+                if shape is not None and (h, w) != shape:
+                    raise DataError(f"{name} is {w}x{h} (WxH), expected {shape[1]}x{shape[0]}")
+                arr = np.asarray(im.convert("RGB") if im.mode in ("RGBA", "P") else im)
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as err:
+        raise DataError(f"{name}: refused as a decompression bomb ({err})") from None
+    except (OSError, ValueError, SyntaxError, EOFError, struct.error) as err:
+        if isinstance(err, DataError):
+            raise
+        raise DataError(f"{name}: cannot read image: {first_line(err)}") from None
     if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
-        raise DataError(f"{where}: {path} must be an 8-bit RGB PNG, got shape {arr.shape} {arr.dtype}")
-    if shape is not None and arr.shape[:2] != shape:
-        raise DataError(
-            f"{where}: {path} is {arr.shape[1]}x{arr.shape[0]} (WxH), expected {shape[1]}x{shape[0]}"
-        )
+        raise DataError(f"{name} must be an 8-bit RGB PNG, got shape {arr.shape} {arr.dtype}")
     return arr
 
 
@@ -197,17 +244,93 @@ def _cameras(episode: Path, cameras: list[str] | None, where: str) -> list[str]:
     return list(cameras)
 
 
-def _attr(obs, name: str, where: str, step: int):
-    if not hasattr(obs, name):
-        raise DataError(f"{where}: observation {step} has no {name!r}")
-    return getattr(obs, name)
+class _Observations:
+    """The checked observations of one episode; every error names the episode, step and field."""
 
+    def __init__(self, raw, where: str):
+        self.where = f"{where}: low_dim_obs.pkl"
+        if not isinstance(raw, RLBenchDemo):
+            raise DataError(f"{self.where}: holds {_what(raw)}, expected an rlbench.demo.Demo")
+        obs = vars(raw).get("_observations", None)
+        if not isinstance(obs, list | tuple):
+            raise DataError(f"{self.where}: _observations: must be a list of observations, got {_what(obs)}")
+        if not obs:
+            raise DataError(f"{where}: low_dim_obs.pkl holds no observations (zero frames)")
+        for t, o in enumerate(obs):
+            if not isinstance(o, RLBenchObservation):
+                raise DataError(f"{self.where}: observation {t}: is {_what(o)}, expected an Observation")
+        self.obs = list(obs)
 
-def _misc(obs, key: str, where: str, step: int):
-    misc = _attr(obs, "misc", where, step)
-    if not isinstance(misc, dict) or key not in misc:
-        raise DataError(f"{where}: observation {step} misc has no {key!r}")
-    return misc[key]
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    def has(self, t: int, name: str) -> bool:
+        return name in vars(self.obs[t])
+
+    def get(self, t: int, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+        if not self.has(t, name):
+            raise DataError(f"{self.where}: observation {t}: {name}: missing")
+        return _numbers(vars(self.obs[t])[name], f"{self.where}: observation {t}: {name}", shape)
+
+    def stack(self, name: str, size: int | None) -> np.ndarray:
+        """(T, size) float64 of one per-step vector (``size`` None: that of step 0, the same at every step)."""
+        rows = [self.get(0, name, (size,))]
+        for t in range(1, len(self)):
+            rows.append(self.get(t, name, (rows[0].shape[0],)))
+        return np.stack(rows)
+
+    def flags(self, name: str) -> np.ndarray:
+        """(T,) float64 of a per-step number in [0, 1] (gripper_open, ignore_collisions)."""
+        values = []
+        for t in range(len(self)):
+            v = float(self.get(t, name, ()))
+            if not 0 <= v <= 1:
+                raise DataError(f"{self.where}: observation {t}: {name}: must lie in [0, 1], got {v:g}")
+            values.append(v)
+        return np.array(values)
+
+    def misc(self, t: int, key: str, shape: tuple[int, ...]) -> np.ndarray:
+        misc = vars(self.obs[t]).get("misc", None)
+        name = f"{self.where}: observation {t}: misc"
+        if not isinstance(misc, dict):
+            raise DataError(f"{name}: must be a dict, got {_what(misc)}")
+        if key not in misc:
+            raise DataError(f"{name}[{key!r}]: missing")
+        return _numbers(misc[key], f"{name}[{key!r}]", shape)
+
+    def camera(self, t: int, cam: str) -> tuple[float, float, np.ndarray, np.ndarray]:
+        """near, far (m), K (3, 3) and T_world_camera (4, 4) as PyRep stores them, checked."""
+        key = f"{cam}_camera"
+        near, far = (float(self.misc(t, f"{key}_{n}", ())) for n in ("near", "far"))
+        if not 0 <= near < far:
+            raise DataError(
+                f"{self.where}: observation {t}: misc[{key + '_near'!r}] / misc[{key + '_far'!r}]: "
+                f"need 0 <= near < far, got near {near}, far {far}"
+            )
+        K = self.misc(t, f"{key}_intrinsics", (3, 3))
+        if K[0, 0] == 0 or K[1, 1] == 0 or not np.allclose(K[2], [0, 0, 1]):
+            raise DataError(
+                f"{self.where}: observation {t}: misc[{key + '_intrinsics'!r}]: need non-zero "
+                "focal lengths and last row [0, 0, 1]"
+            )
+        T_wc = self.misc(t, f"{key}_extrinsics", (4, 4))
+        if not is_rigid_transform(T_wc):
+            raise DataError(
+                f"{self.where}: observation {t}: misc[{key + '_extrinsics'!r}]: not a rigid transform"
+            )
+        return near, far, K, T_wc
+
+    def ignore_collisions(self) -> np.ndarray | None:
+        """(T,) recorded values, or None when no observation records it (upstream RLBench)."""
+        present = [self.has(t, "ignore_collisions") for t in range(len(self))]
+        if not any(present):
+            return None
+        if not all(present):
+            t = present.index(False)
+            raise DataError(
+                f"{self.where}: observation {t}: ignore_collisions: missing (other observations have it)"
+            )
+        return self.flags("ignore_collisions")
 
 
 def load_episode(
@@ -216,79 +339,84 @@ def load_episode(
     task: str | None = None,
     all_frames: bool = False,
     keypose_config: KeyposeConfig | None = None,
+    default_ignore_collisions: bool = False,
 ) -> Demo:
-    """One RLBench episode folder -> :class:`Demo` (frames at step 0 and every keypose, or every step)."""
+    """One RLBench episode folder -> :class:`Demo` (frames at step 0 and every keypose, or every step).
+
+    ``default_ignore_collisions`` fills ``ignore_collisions`` when the episode records none (upstream
+    RLBench); ``metadata['ignore_collisions_recorded']`` says which happened.
+    """
     episode = Path(episode)
     where = f"episode {episode}"
     task = _task_name(episode, task)
-    raw = load_pickle(episode / "low_dim_obs.pkl", where)
-    if not isinstance(raw, RLBenchDemo):
-        raise DataError(f"{where}: low_dim_obs.pkl holds {type(raw).__name__}, expected rlbench.demo.Demo")
-    observations = raw.observations
-    if not observations or not all(isinstance(o, RLBenchObservation) for o in observations):
-        raise DataError(f"{where}: low_dim_obs.pkl holds no observations (zero frames)")
+    obs = _Observations(load_pickle(episode / "low_dim_obs.pkl", where), where)
 
-    def stack(name: str, dim: int | None) -> np.ndarray:
-        vals = [
-            np.asarray(_attr(o, name, where, t), dtype=np.float64).reshape(-1)
-            for t, o in enumerate(observations)
-        ]
-        shapes = {v.shape for v in vals}
-        if len(shapes) != 1 or (dim is not None and shapes != {(dim,)}):
-            raise DataError(
-                f"{where}: {name!r} has sizes {sorted(shapes)} across steps, expected {dim or 'one size'}"
-            )
-        return np.stack(vals)
-
-    pose = stack("gripper_pose", 7)
-    grip = stack("gripper_open", 1)[:, 0].astype(np.float32)
-    joint_vel = stack("joint_velocities", None)
+    pose = obs.stack("gripper_pose", 7)
+    with np.errstate(over="ignore"):
+        quat_norm = np.linalg.norm(pose[:, 3:], axis=1)
+    if not np.all((quat_norm > 1e-6) & np.isfinite(quat_norm)):
+        t = int(np.argmin((quat_norm > 1e-6) & np.isfinite(quat_norm)))
+        raise DataError(
+            f"{obs.where}: observation {t}: gripper_pose: quaternion (qx, qy, qz, qw) has zero norm"
+        )
+    grip = obs.flags("gripper_open").astype(np.float32)
+    joint_vel = obs.stack("joint_velocities", None)
+    joint_pos = obs.stack("joint_positions", joint_vel.shape[1])
+    ignore = obs.ignore_collisions()
+    recorded = ignore is not None
+    if not recorded:
+        ignore = np.full(len(obs), float(default_ignore_collisions))
     keyposes = detect_keyposes(grip, joint_vel, keypose_config)
-    T = len(observations)
-    frames = np.arange(T) if all_frames else np.unique(np.concatenate([[0], keyposes]))
+    frames = np.arange(len(obs)) if all_frames else np.unique(np.concatenate([[0], keyposes]))
 
     cams = {}
     for cam in _cameras(episode, cameras, where):
         rgb, depth, Ks, Ts = [], [], [], []
         shape = None
         for t in frames:
-            obs = observations[t]
+            near, far, K, T_wc = obs.camera(int(t), cam)
             rgb.append(_load_png(episode / f"{cam}_rgb" / f"{t}.png", where, shape))
             shape = rgb[-1].shape[:2]
-            near = float(_misc(obs, f"{cam}_camera_near", where, t))
-            far = float(_misc(obs, f"{cam}_camera_far", where, t))
             depth.append(
                 decode_depth(_load_png(episode / f"{cam}_depth" / f"{t}.png", where, shape), near, far)
             )
-            K, T_wc = to_opencv_camera(
-                _misc(obs, f"{cam}_camera_intrinsics", where, t),
-                _misc(obs, f"{cam}_camera_extrinsics", where, t),
-            )
+            K, T_wc = to_opencv_camera(K, T_wc)
             Ks.append(K)
             Ts.append(T_wc)
         cams[cam] = CameraFrames(np.stack(rgb), np.stack(depth), np.stack(Ks), np.stack(Ts))
 
-    return Demo(
+    demo = Demo(
         task=task,
         variation=_variation(episode, where),
         instructions=_descriptions(episode, where),
         ee_position=pose[:, :3],
         ee_quat=quat_normalize(pose[:, 3:]),
         gripper_open=grip,
-        joint_positions=stack("joint_positions", joint_vel.shape[1]),
+        joint_positions=joint_pos,
         joint_velocities=joint_vel,
-        ignore_collisions=stack("ignore_collisions", 1)[:, 0].astype(np.float32),
+        ignore_collisions=ignore.astype(np.float32),
         frame_indices=frames.astype(np.int64),
         cameras=cams,
         keypose_indices=keyposes,
-        metadata={"source": str(episode.resolve()), "importer": "rlbench"},
+        metadata={
+            "source": str(episode.resolve()),
+            "importer": "rlbench",
+            "ignore_collisions_recorded": recorded,
+        },
     )
+    problems = validate_demo(demo)  # what no field check above covers (e.g. a camera folder's name)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise DataError(f"{where}: converted demo: {problems[0]}{more}")
+    return demo
 
 
 @dataclass
 class ImportSummary:
     written: list[int] = field(default_factory=list)  # demo indices in the destination
     skipped: list[str] = field(default_factory=list)  # episodes already imported
+    # written episodes that record no ignore_collisions (upstream RLBench): they got the default
+    ignore_collisions_defaulted: list[str] = field(default_factory=list)
 
 
 def import_rlbench(
@@ -299,11 +427,14 @@ def import_rlbench(
     all_frames: bool = False,
     keypose_config: KeyposeConfig | None = None,
     progress: bool = True,
+    default_ignore_collisions: bool = False,
 ) -> ImportSummary:
     """Convert every RLBench episode under ``src`` and append it to the demo file ``dst``.
 
     Episodes already in ``dst`` (same source folder) are skipped, so an interrupted import resumes.
     A bad episode raises :class:`DataError` naming it; demos written before it stay in ``dst``.
+    Episodes without ``ignore_collisions`` get ``default_ignore_collisions`` (see the module doc) and
+    are listed in ``ImportSummary.ignore_collisions_defaulted``.
     """
     src = Path(src)
     if not src.exists():
@@ -321,6 +452,8 @@ def import_rlbench(
             if str(episode.resolve()) in done:
                 summary.skipped.append(str(episode))
                 continue
-            demo = load_episode(episode, cameras, task, all_frames, keypose_config)
+            demo = load_episode(episode, cameras, task, all_frames, keypose_config, default_ignore_collisions)
             summary.written.append(writer.append(demo))
+            if not demo.metadata["ignore_collisions_recorded"]:
+                summary.ignore_collisions_defaulted.append(str(episode))
     return summary
