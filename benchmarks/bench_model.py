@@ -5,7 +5,8 @@ and CLIP text tower with random frozen weights, 1000 training / 10,000 inference
 ``cpu`` = the CPU default (EfficientNet-Lite0 + MiniLM, C=60, 4 cameras 128x128, same ghost points).
 Variants: ``fp32`` and ``bf16`` (CPU autocast) of our model, and ``fp32-full-fpn``: the same model
 computing the whole stride-2 FPN output map before picking the fine tokens, as the public code does.
-Each (config, variant) runs in its own process so its peak memory (max RSS) is its own.
+Each (config, variant) runs in its own process so its peak memory (max RSS) is its own. ``--device cuda``
+runs on the GPU (``bf16`` = CUDA autocast; times synchronised; peak GPU memory reported).
 
 ``--reference PATH`` also times the public Act3D code (a checkout of the 3D Diffuser Actor repository
 that you fetched; it is never part of this repository) at the ``paper`` size in the same run, fp32, through
@@ -38,18 +39,20 @@ CONFIGS = {
 VARIANTS = ("fp32", "bf16", "fp32-full-fpn")
 
 
-def median_time(fn, repeats: int) -> float:
-    """Seconds: median of ``repeats`` calls of ``fn`` after one warm-up call."""
+def median_time(fn, repeats: int, sync=lambda: None) -> float:
+    """Seconds: median of ``repeats`` calls of ``fn`` after one warm-up call (``sync`` waits for the device)."""
     fn()
+    sync()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
+        sync()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
 
 
-def run_one(config_name: str, variant: str, repeats: int, batch: int) -> dict:
+def run_one(config_name: str, variant: str, repeats: int, batch: int, device: str = "cpu") -> dict:
     import torch
 
     from act3d.model import Act3D, Act3DConfig, Act3DInputs, Targets, act3d_loss
@@ -65,7 +68,7 @@ def run_one(config_name: str, variant: str, repeats: int, batch: int) -> dict:
             return full.flatten(2).permute(0, 2, 1)[image_index, flat_index]
 
         fpn_module.FineFeatures.gather = gather_from_full_map
-    model = Act3D(cfg)
+    model = Act3D(cfg).to(device)
     S, n = spec["image_size"], spec["n_cam"]
     g = torch.Generator().manual_seed(0)
     xyz = torch.rand(batch, n, 3, S, S, generator=g) - 0.5
@@ -78,8 +81,10 @@ def run_one(config_name: str, variant: str, repeats: int, batch: int) -> dict:
     )
     targets = Targets(torch.rand(batch, 3, generator=g) - 0.5, torch.tensor([[0.0, 0.0, 0.0, 1.0]] * batch),
                       torch.ones(batch), torch.zeros(batch))
+    inputs, targets = inputs.to(device), Targets(**{k: v.to(device) for k, v in vars(targets).items()})
     opt = torch.optim.AdamW(model.trainable_parameters(), lr=1e-4, weight_decay=5e-4)
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=variant == "bf16")
+    autocast = torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=variant == "bf16")
+    sync = torch.cuda.synchronize if torch.device(device).type == "cuda" else lambda: None
 
     def train_step():
         model.train()
@@ -101,10 +106,13 @@ def run_one(config_name: str, variant: str, repeats: int, batch: int) -> dict:
         "batch": batch,
         "threads": torch.get_num_threads(),
         "trainable_parameters": model.num_trainable_parameters(),
-        "train_step_s": round(median_time(train_step, repeats), 3),
-        "inference_s": round(median_time(inference, repeats), 3),
+        "device": device,
+        "train_step_s": round(median_time(train_step, repeats, sync), 3),
+        "inference_s": round(median_time(inference, repeats, sync), 3),
     }
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    if torch.device(device).type == "cuda":
+        result["peak_gpu_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
     return result
 
 
@@ -131,6 +139,7 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per process (median); one warm-up before")
     parser.add_argument("--batch", type=int, default=2)
+    parser.add_argument("--device", default="cpu", help="cpu or cuda (bf16 = autocast on that device)")
     parser.add_argument("--rounds", type=int, default=None,
                         help="rounds of every (config, variant) [+ reference]; default 5 with --reference, else 1")
     parser.add_argument("--reference", type=Path, metavar="PATH",
@@ -140,7 +149,7 @@ def main() -> None:
     parser.add_argument("--one", nargs=2, metavar=("CONFIG", "VARIANT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:
-        print(json.dumps(run_one(args.one[0], args.one[1], args.repeats, args.batch)))
+        print(json.dumps(run_one(args.one[0], args.one[1], args.repeats, args.batch, args.device)))
         return
     if args.repeats < 1:
         parser.error("--repeats must be at least 1")
@@ -155,7 +164,8 @@ def main() -> None:
         if not Path(args.reference_python).exists():
             parser.error(f"--reference-python {args.reference_python} does not exist")
     common = ["--repeats", str(args.repeats), "--batch", str(args.batch)]
-    jobs = [[sys.executable, __file__, "--one", c, v, *common] for c in args.configs for v in args.variants]
+    jobs = [[sys.executable, __file__, "--one", c, v, *common, "--device", args.device]
+            for c in args.configs for v in args.variants]
     if args.reference is not None:
         jobs.append([args.reference_python, str(REFERENCE_WORKER), "--path", str(args.reference.resolve()), *common])
     results = []
@@ -171,7 +181,8 @@ def main() -> None:
                       key=lambda r: r["round"])
         return [r[key] for r in rows]
 
-    summary = {"rounds": rounds, "repeats": args.repeats, "batch": args.batch, "results": results,
+    summary = {"rounds": rounds, "repeats": args.repeats, "batch": args.batch, "device": args.device,
+               "results": results,
                "medians": {}, "ratios": {}}
     for config_name in args.configs:
         summary["medians"][config_name] = {

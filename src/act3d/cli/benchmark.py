@@ -6,6 +6,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from act3d.cli.sim import RAY_HELP
+
 
 def _run(args) -> int:
     from act3d.sim.task_names import parse_tasks
@@ -14,7 +16,7 @@ def _run(args) -> int:
     tasks = list(dict.fromkeys(parse_tasks(args.tasks)))  # each task once
     command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None
     result = benchmark(args.out, tasks, args.demos, args.config, args.set, args.episodes, args.runs, args.workers,
-                       args.seed, args.max_keyposes, command=command, procs=args.procs)
+                       args.seed, args.max_keyposes, command=command, procs=args.procs, ray_address=args.ray)
     print((Path(args.out) / "report.md").read_text())
     print(f"total {format_duration(result['seconds']['total'])}; report: {Path(args.out) / 'report.md'}")
     return 0
@@ -33,6 +35,7 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
     p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most (default 25)")
     p.add_argument("--workers", type=int, default=2, help="worker processes for demos and evaluation (default 2)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS", help=RAY_HELP + "; training is unchanged")
     p.add_argument("--procs", type=int, default=1, help="training processes (act3d train --procs; optim.batch_size "
                                                         "is per process; default 1)")
     p.set_defaults(func=_run)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from act3d.cli.sim import RAY_HELP
+
 
 def _run(args) -> int:
     from act3d.sim.task_names import parse_tasks
@@ -13,6 +15,7 @@ def _run(args) -> int:
         args.checkpoint, parse_tasks(args.tasks), args.out, episodes=args.episodes, runs=args.runs, seed=args.seed,
         workers=args.workers, num_ghost_points=args.ghost_points, camera_noise=args.camera_noise, videos=args.videos,
         image_size=args.image_size, max_keyposes=args.max_keyposes, stop_on_repeat=not args.no_early_stop,
+        device=args.device, ray_address=args.ray,
     )
     print(markdown_table(report["summary"]))
     print(failure_table(report["summary"]))
@@ -29,6 +32,10 @@ def register(subparsers) -> None:
     p.add_argument("--runs", type=int, default=1, help="repeated runs (mean and std are reported)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds are disjoint from training)")
     p.add_argument("--workers", type=int, default=1, help="worker processes")
+    p.add_argument("--ray", default=None, metavar="ADDRESS", help=RAY_HELP)
+    p.add_argument("--device", default="cpu",
+                   help="where the policy runs in the workers: cpu (default), cuda, or auto (cuda where a worker "
+                        "process has it, else cpu)")
     p.add_argument("--ghost-points", type=int, default=None, help="inference ghost points (default: the config's)")
     p.add_argument("--camera-noise", type=float, default=0.0, help="random camera displacement std, metres")
     p.add_argument("--image-size", type=int, default=None, help="render size (default: the checkpoint's)")

@@ -7,6 +7,9 @@ import json
 
 from act3d.errors import ConfigError
 
+RAY_HELP = ("episodes as Ray tasks on a cluster: 'auto' (the running one), 'local' (a new one on this machine), "
+            "HOST:PORT or ray://HOST:10001; default: --workers local processes (docs/scale.md)")
+
 
 def _env_config(args):
     from act3d.sim.env import EnvConfig
@@ -30,7 +33,8 @@ def _demos(args) -> int:
     from act3d.sim.record import record_demos
     from act3d.sim.task_names import parse_tasks
 
-    stats = record_demos(parse_tasks(args.tasks), args.episodes, args.out, args.seed, args.workers, _env_config(args))
+    stats = record_demos(parse_tasks(args.tasks), args.episodes, args.out, args.seed, args.workers, _env_config(args),
+                         ray_address=args.ray)
     print(f"{'task':<26}{'ok':>5}{'tried':>7}{'rate':>8}{'keypose mismatch':>18}  failures")
     for task, s in stats.items():
         print(f"{task:<26}{s['succeeded']:>5}{s['attempted']:>7}{s['success_rate']:>8.1%}"
@@ -59,7 +63,7 @@ def _eval(args) -> int:
     policy = _load_policy(args.policy)
     res = evaluate(
         policy, parse_tasks(args.tasks), args.episodes, args.seed, args.workers, args.max_keyposes, _env_config(args),
-        args.video_dir, cameras=not args.no_cameras, annotate=keypose_video_frame,
+        args.video_dir, cameras=not args.no_cameras, annotate=keypose_video_frame, ray_address=args.ray,
     )
     print(f"{'task':<26}{'success':>9}{'planner fail':>14}{'policy fail':>13}  per variation")
     for task, r in res["tasks"].items():
@@ -85,6 +89,7 @@ def register(subparsers) -> None:
         q.add_argument("--episodes", type=int, default=10, help=episodes_help)
         q.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
         q.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+        q.add_argument("--ray", default=None, metavar="ADDRESS", help=RAY_HELP)
         q.add_argument("--image-size", type=int, default=128, help="square camera resolution (default 128)")
 
     d = sub.add_parser("demos", help="record expert demonstrations into an HDF5 file")

@@ -119,7 +119,7 @@ def _write_gif(frames: list[np.ndarray], folder: Path, record: dict) -> str:
 def evaluate(
     policy, tasks: list[str], episodes: int = 25, seed: int = 0, workers: int = 1, max_keyposes: int = 25,
     config: EnvConfig | None = None, video_dir: str | None = None, cameras: bool = True, stop_on_repeat: bool = True,
-    annotate: Callable | None = None,
+    annotate: Callable | None = None, ray_address: str | None = None,
 ) -> dict:
     """Run ``policy`` (object or factory ``callable(env)``) for ``episodes`` per task.
 
@@ -128,7 +128,8 @@ def evaluate(
     ``stop_on_repeat``: the early stop of the module docstring. ``video_dir``: one GIF per episode of the
     front camera, a frame per keypose; ``annotate(view, keypose, step) -> (H, W, 3) uint8`` draws the keypose
     about to be executed on each frame (e.g. :func:`act3d.viz.project.keypose_video_frame`; None: the plain
-    image; a module-level function, as it is sent to worker processes).
+    image; a module-level function, as it is sent to worker processes). ``workers`` local processes run
+    the episodes, or Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.workers.run_jobs`).
 
     Returns ``{"tasks": {task: {"episodes", "successes", "success_rate", "planner_failures",
     "policy_failures", "planner_failed_keyposes", "failure_categories": {category: count},
@@ -152,7 +153,7 @@ def evaluate(
     records = list(run_jobs(
         jobs, _episode, config or EnvConfig(), workers, "evaluating", policy=policy, policy_cache={},
         max_keyposes=max_keyposes, video_dir=video_dir, cameras=cameras, stop_on_repeat=stop_on_repeat,
-        annotate=annotate,
+        annotate=annotate, ray_address=ray_address,
     ))
     out: dict = {"tasks": {}, "episodes": records, "seed": seed, "stop_on_repeat": stop_on_repeat}
     for t in tasks:

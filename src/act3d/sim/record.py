@@ -151,8 +151,10 @@ def episode_jobs(tasks: list[str], episodes: int, seed: int, render: bool = True
 
 def record_demos(
     tasks: list[str], episodes: int, out: str, seed: int = 0, workers: int = 1, config: EnvConfig | None = None,
+    ray_address: str | None = None,
 ) -> dict[str, dict]:
-    """Record ``episodes`` expert episodes per task into HDF5 file ``out`` (appending).
+    """Record ``episodes`` expert episodes per task into HDF5 file ``out`` (appending), in ``workers``
+    local processes or as Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.workers.run_jobs`).
 
     Returns per task: ``attempted``, ``succeeded``, ``success_rate``, ``failures`` (reason -> count),
     ``keypose_mismatches`` (episodes whose detected keypose count differs from the expert's).
@@ -164,7 +166,8 @@ def record_demos(
     config = config or EnvConfig()
     stats = {t: {"attempted": 0, "succeeded": 0, "failures": {}, "keypose_mismatches": 0} for t in tasks}
     with DemoWriter(out) as writer:
-        for r in run_jobs(episode_jobs(tasks, episodes, seed), _record_job, config, workers, "recording demos"):
+        jobs = episode_jobs(tasks, episodes, seed)
+        for r in run_jobs(jobs, _record_job, config, workers, "recording demos", ray_address=ray_address):
             s = stats[r.task]
             s["attempted"] += 1
             if r.success:

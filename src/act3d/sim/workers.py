@@ -5,12 +5,22 @@ Worker processes split the CPU cores between them: each gets ``cores // workers`
 as many Mesa (llvmpipe) render threads, unless ``LP_NUM_THREADS`` is already set. Without this, two
 workers on two cores each run two torch threads and the policy's small ops wait on descheduled threads
 (measured on 2 cores: 4 push_button evaluation episodes, 56 keyposes, 54.3 s before, 15.3 s after).
+
+On a Ray cluster (``ray_address``) every episode is one Ray task (1 CPU, 1 torch thread). The function
+and the shared settings (the policy, the :class:`EnvConfig`) go into Ray's object store once; a worker
+process loads them the first time it runs a task of that call and keeps them, with its environments,
+for the tasks after it. A task whose worker process dies (a crash, the out-of-memory killer, a lost
+node) is run again, up to :data:`RAY_MAX_RETRIES` times; results come back in job order, each once.
+Ray is optional (``pip install 'act3d[ray]'``) and imported only here, when asked for.
 """
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
+import socket
+import uuid
 from collections.abc import Callable, Iterable, Iterator
 
 from act3d.errors import ConfigError
@@ -19,6 +29,10 @@ from act3d.sim.env import EnvConfig, SimEnv
 
 _ENVS: dict[str, SimEnv] = {}
 _SHARED: dict = {}
+#: a Ray task whose worker process died is run again at most this many times
+RAY_MAX_RETRIES = 3
+#: Ray worker process: the key of the run_jobs call its settings came from, and that call's function
+_RAY_LOADED: dict = {"key": None, "fn": None}
 
 
 def _init(config: EnvConfig, shared: dict, threads: int | None = None) -> None:
@@ -47,11 +61,17 @@ def shared(key: str):
 
 
 def run_jobs(
-    jobs: list, fn: Callable, config: EnvConfig, workers: int = 1, desc: str = "episodes", **shared_values
+    jobs: list, fn: Callable, config: EnvConfig, workers: int = 1, desc: str = "episodes",
+    ray_address: str | None = None, **shared_values,
 ) -> Iterator:
     """Yield ``fn(job)`` for every job, in order, with a progress bar, in ``workers`` processes
-    (spawned: EGL contexts do not survive a fork). ``shared_values`` must be picklable when
-    ``workers > 1``."""
+    (spawned: EGL contexts do not survive a fork), or as Ray tasks on the cluster at ``ray_address``
+    (see :func:`connect_ray`; ``workers`` is then unused: Ray runs as many at once as it has CPUs).
+    ``fn`` and ``shared_values`` must be picklable when ``workers > 1`` or on Ray (on Ray, ``fn`` must
+    also be importable by the workers)."""
+    if ray_address is not None:
+        yield from _ray_jobs(jobs, fn, config, desc, ray_address, shared_values)
+        return
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
     if workers == 1:
@@ -71,3 +91,70 @@ def run_jobs(
         raise
     finally:
         pool.join()
+
+
+# -- Ray ------------------------------------------------------------------------------------------
+def connect_ray(address: str):
+    """The ``ray`` module, connected to ``address``: ``auto`` (the cluster this machine belongs to,
+    e.g. after ``ray start``), ``local`` (a new one-machine instance), ``HOST:PORT`` of a head node or
+    ``ray://HOST:10001``. A Ray already initialised in this process is used as it is."""
+    import ray
+
+    if not ray.is_initialized():
+        _check_listening(address)
+        options = {"include_dashboard": False} if address == "local" else {}
+        try:
+            ray.init(address=address, logging_level=logging.WARNING, **options)
+        except ConnectionError as err:
+            first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+            raise ConfigError(f"--ray {address}: cannot connect to a Ray cluster: {first}") from None
+    return ray
+
+
+def _check_listening(address: str, timeout_s: float = 10.0) -> None:
+    """For a ``[ray://]HOST:PORT`` address: refuse it at once when nothing accepts a connection there
+    (Ray itself retries such an address for minutes)."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        return  # auto, local: Ray finds (or starts) the cluster itself
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        raise ConfigError(f"--ray {address}: cannot connect to a Ray cluster: nothing answers at {host}:{port} "
+                          f"({err.strerror or err})") from None
+
+
+def _ray_episode(setup: list, key: str, job):
+    """A Ray task: ``fn(job)`` in this worker process, after loading the call's settings once
+    (``setup`` is ``[ObjectRef]``: a list, so Ray does not fetch the settings for every task)."""
+    if _RAY_LOADED["key"] != key:
+        import ray
+
+        fn, config, shared_values = ray.get(setup[0])
+        _init(config, shared_values, threads=1)
+        _RAY_LOADED.update(key=key, fn=fn)
+    return _RAY_LOADED["fn"](job)
+
+
+def _ray_jobs(jobs: list, fn: Callable, config: EnvConfig, desc: str, address: str, shared_values: dict) -> Iterator:
+    ray = connect_ray(address)
+    setup = ray.put((fn, config, shared_values))
+    task = ray.remote(_ray_episode).options(num_cpus=1, max_retries=RAY_MAX_RETRIES, retry_exceptions=False)
+    key = uuid.uuid4().hex
+    refs = [task.remote([setup], key, job) for job in jobs]
+    try:
+        yield from progress_bar((_ray_result(ray, ref) for ref in refs), total=len(refs), desc=desc, unit="ep")
+    except BaseException:  # an error, Ctrl-C or a consumer that stopped early: nothing is left running
+        for ref in refs:
+            ray.cancel(ref, force=True)  # (a finished task is not touched)
+        raise
+
+
+def _ray_result(ray, ref):
+    """The task's result; an exception the job raised comes out as itself (e.g. a one-line ConfigError)."""
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as err:
+        if isinstance(err.cause, Exception):
+            raise err.cause from err
+        raise

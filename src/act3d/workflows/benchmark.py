@@ -52,8 +52,11 @@ def demo_counts(path: Path) -> dict[str, int]:
     return counts
 
 
-def prepare_demos(folder: Path, tasks: list[str], demos: int, image_size: int, workers: int) -> dict:
-    """Record the demos into ``folder/demos.hdf5`` or reuse them (see the module docstring).
+def prepare_demos(
+    folder: Path, tasks: list[str], demos: int, image_size: int, workers: int, ray_address: str | None = None,
+) -> dict:
+    """Record the demos into ``folder/demos.hdf5`` (in ``workers`` processes, or as Ray tasks on the
+    cluster at ``ray_address``) or reuse them (see the module docstring).
     Returns ``{"path", "reused", "counts": {task: demos}, "record": recording stats or None}``."""
     from act3d.sim.env import EnvConfig
     from act3d.sim.record import record_demos
@@ -79,7 +82,8 @@ def prepare_demos(folder: Path, tasks: list[str], demos: int, image_size: int, w
         return {"path": str(path), "reused": True, "counts": counts, "record": None}
     partial = folder / "demos.partial.hdf5"
     partial.unlink(missing_ok=True)  # an interrupted recording of ours
-    stats = record_demos(tasks, demos, str(partial), seed=0, workers=workers, config=EnvConfig(image_size=image_size))
+    stats = record_demos(tasks, demos, str(partial), seed=0, workers=workers, config=EnvConfig(image_size=image_size),
+                         ray_address=ray_address)
     counts = demo_counts(partial)
     missing = [t for t in tasks if counts.get(t, 0) == 0]
     if missing:
@@ -97,10 +101,12 @@ def _check(name: str, value: int, low: int = 1) -> None:
 def benchmark(
     out: str | Path, tasks: list[str], demos: int = 100, config: str = "cpu-quickstart",
     overrides: list[str] | None = None, episodes: int = 25, runs: int = 3, workers: int = 2, seed: int = 0,
-    max_keyposes: int = 25, command: str | None = None, procs: int = 1,
+    max_keyposes: int = 25, command: str | None = None, procs: int = 1, ray_address: str | None = None,
 ) -> dict:
     """Demos -> training -> evaluation -> report (see the module docstring). Returns what
-    ``benchmark.json`` holds: ``settings``, ``seconds`` per phase, ``demos``, ``checkpoint``, ``summary``."""
+    ``benchmark.json`` holds: ``settings``, ``seconds`` per phase, ``demos``, ``checkpoint``, ``summary``.
+    ``ray_address``: record and evaluate the episodes as Ray tasks there (:func:`act3d.sim.workers.run_jobs`)
+    instead of in ``workers`` local processes; training is unchanged."""
     from act3d.train.checkpoint import latest_checkpoint
     from act3d.train.config import load_train_config
     from act3d.train.local_processes import train_in_processes
@@ -120,16 +126,20 @@ def benchmark(
     if train_config.data.image_size[0] != train_config.data.image_size[1]:
         raise ConfigError(f"--set data.image_size: the simulator renders square images, "
                          f"got {train_config.data.image_size}")
+    if ray_address is not None:  # a wrong address fails now, not after hours of training
+        from act3d.sim.workers import connect_ray
+
+        connect_ray(ray_address)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"command": command, "tasks": tasks, "demos": demos, "config": config, "overrides": overrides,
                 "episodes": episodes, "runs": runs, "workers": workers, "seed": seed, "max_keyposes": max_keyposes,
-                "procs": procs,
+                "procs": procs, "ray": ray_address,
                 "optim.steps": train_config.optim.steps, "image_size": train_config.data.image_size[0]}
     seconds: dict[str, float] = {}
     begin = time.time()
 
     start = _phase(1, f"demos: {demos} expert episodes per task for {len(tasks)} task(s) -> {out / DEMO_FILE}")
-    demo_info = prepare_demos(out, tasks, demos, train_config.data.image_size[0], workers)
+    demo_info = prepare_demos(out, tasks, demos, train_config.data.image_size[0], workers, ray_address)
     print(f"      {'reused' if demo_info['reused'] else 'recorded'}: {demo_info['counts']}", flush=True)
     seconds["demos"] = _done(1, start)
 
@@ -141,7 +151,7 @@ def benchmark(
 
     start = _phase(3, f"evaluating {result.checkpoint}: {runs} run(s) x {episodes} episodes x {len(tasks)} task(s)")
     report = evaluate_checkpoint(result.checkpoint, tasks, out / "eval", episodes=episodes, runs=runs, seed=seed,
-                                 workers=workers, max_keyposes=max_keyposes)
+                                 workers=workers, max_keyposes=max_keyposes, ray_address=ray_address)
     seconds["eval"] = _done(3, start)
 
     start = _phase(4, f"report -> {out / 'report.md'}")
@@ -162,6 +172,7 @@ def markdown_report(result: dict) -> str:
     demos = result["demos"]
     overrides = " with " + " ".join(f"`{o}`" for o in s["overrides"]) if s["overrides"] else ""
     early = "on" if result["stop_on_repeat"] else "off"
+    runner = f"Ray tasks (--ray {s['ray']})" if s.get("ray") else f"{s['workers']} worker(s)"
     lines = [
         "# act3d benchmark", "",
         f"Command: `{s['command']}`" if s["command"] else "", "",
@@ -175,7 +186,7 @@ def markdown_report(result: dict) -> str:
         f"| image size | {s['image_size']} px |",
         f"| evaluation | {s['runs']} run(s) x {s['episodes']} episodes per task, seed {s['seed']}, "
         f"at most {s['max_keyposes']} keyposes, early stop on repeated keyposes {early}, "
-        f"{s['workers']} worker(s) |", "",
+        f"{runner} |", "",
         "| phase | wall time |", "|---|---|",
         f"| demos | {format_duration(t['demos'])} |", f"| training | {format_duration(t['train'])} |",
         f"| evaluation | {format_duration(t['eval'])} |", f"| **total** | **{format_duration(t['total'])}** |", "",

@@ -5,6 +5,11 @@ Runs :func:`act3d.sim.evaluate.evaluate` ``runs`` times (run r uses episode seed
 writes, into the output folder: ``results.json`` (every run, every episode, per-task mean and std of the
 success rate, failure categories), ``report.md`` (the success table, failure categories per task and
 their definitions) and ``success.png`` (a bar chart of success per task).
+
+The policy runs on ``device`` in every worker process: ``cpu``, ``cuda`` (refused before any work when
+this machine has no CUDA) or ``auto`` (CUDA where the worker process sees it, else the CPU; the choice
+for a Ray cluster whose head node has no GPU). Episodes run in local processes or as Ray tasks
+(``ray_address``, :func:`act3d.sim.workers.run_jobs`).
 """
 
 from __future__ import annotations
@@ -21,11 +26,27 @@ from act3d.errors import ConfigError
 from act3d.policy import Act3DPolicy
 from act3d.train.checkpoint import resolve_pretrained_model
 
+#: the values of ``device`` (``act3d eval --device``)
+DEVICES = ("cpu", "cuda", "auto")
+
+
+def check_device(device: str) -> None:
+    """Refuse a ``device`` that is not one of :data:`DEVICES`, or ``cuda`` on a machine without CUDA."""
+    if device not in DEVICES:
+        raise ConfigError(f"--device: must be one of {', '.join(DEVICES)}, got {device!r}")
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError("--device cuda: CUDA is not available on this machine (torch.cuda.is_available() "
+                              "is False); use --device cpu, or --device auto to use CUDA only where a worker has it")
+
 
 @dataclass
 class CheckpointPolicy:
     """Picklable policy factory for evaluation workers: ``factory(env)`` -> an :class:`Act3DPolicy`,
-    loaded once per process (shared by every task)."""
+    loaded once per process (shared by every task) on ``device`` (one of :data:`DEVICES`; ``auto`` is
+    decided in that process)."""
 
     checkpoint: str
     num_ghost_points: int | None = None
@@ -35,9 +56,14 @@ class CheckpointPolicy:
     def __call__(self, env=None) -> Act3DPolicy:
         key = (self.checkpoint, self.num_ghost_points, self.seed, self.device)
         if key not in _LOADED:
+            import torch
+
+            device = self.device
+            if device == "auto":
+                device = "cuda" if torch.cuda.is_available() else "cpu"
             _LOADED.clear()
             _LOADED[key] = Act3DPolicy.from_checkpoint(
-                self.checkpoint, num_ghost_points=self.num_ghost_points, seed=self.seed, device=self.device
+                self.checkpoint, num_ghost_points=self.num_ghost_points, seed=self.seed, device=device
             )
         return _LOADED[key]
 
@@ -143,9 +169,11 @@ def evaluate_checkpoint(
     checkpoint: str | os.PathLike, tasks: list[str], out_dir: str | os.PathLike, episodes: int = 25, runs: int = 1,
     seed: int = 0, workers: int = 1, num_ghost_points: int | None = None, camera_noise: float = 0.0,
     videos: bool = False, image_size: int | None = None, max_keyposes: int = 25, stop_on_repeat: bool = True,
+    device: str = "cpu", ray_address: str | None = None,
 ) -> dict:
     """Evaluate a checkpoint; write results.json, report.md, success.png into ``out_dir``; return the results.
-    Prints each run's time and the estimated time left (from the seconds per episode so far)."""
+    Prints each run's time and the estimated time left (from the seconds per episode so far). ``device``
+    and ``ray_address``: see the module docstring."""
     from act3d.model import Act3DConfig
     from act3d.sim.env import EnvConfig
     from act3d.sim.evaluate import evaluate
@@ -153,6 +181,7 @@ def evaluate_checkpoint(
 
     if runs < 1:
         raise ConfigError(f"runs must be >= 1, got {runs}")
+    check_device(device)
     path = resolve_pretrained_model(checkpoint)
     model_config = Act3DConfig.load(path / "config.json")
     size = image_size or int(model_config.extra.get("image_size", [128])[0])
@@ -161,12 +190,12 @@ def evaluate_checkpoint(
     out.mkdir(parents=True, exist_ok=True)
     results, start = [], time.time()
     for r in range(runs):
-        factory = CheckpointPolicy(str(path), num_ghost_points, seed=seed + r)
+        factory = CheckpointPolicy(str(path), num_ghost_points, seed=seed + r, device=device)
         print(f"evaluation run {r + 1}/{runs}: {len(tasks)} task(s) x {episodes} episodes", flush=True)
         results.append(evaluate(
             factory, tasks, episodes=episodes, seed=seed + r * episodes, workers=workers, config=config,
             max_keyposes=max_keyposes, video_dir=str(out / "videos" / f"run{r}") if videos else None,
-            stop_on_repeat=stop_on_repeat, annotate=keypose_video_frame,
+            stop_on_repeat=stop_on_repeat, annotate=keypose_video_frame, ray_address=ray_address,
         ))
         elapsed = time.time() - start
         per_episode = elapsed / ((r + 1) * episodes * len(tasks))
@@ -175,6 +204,7 @@ def evaluate_checkpoint(
               f"{per_episode * (runs - r - 1) * episodes * len(tasks):.0f} s left", flush=True)
     summary = summarize_runs(results)
     report = {"checkpoint": str(path), "episodes": episodes, "runs": runs, "seed": seed, "workers": workers,
+              "ray": ray_address, "device": device,
               "num_ghost_points": num_ghost_points or model_config.num_ghost_points_eval,
               "camera_noise": camera_noise, "image_size": size, "max_keyposes": max_keyposes,
               "stop_on_repeat": stop_on_repeat, "seconds": round(time.time() - start, 1),
