@@ -62,8 +62,11 @@ class KeyposeDataset(torch.utils.data.Dataset):
     """Keypose-prediction samples from one or more demo files.
 
     Args:
-        paths: demo file(s). cameras: camera names to use, in this order (every demo must have them,
-            all of one image size).
+        paths: demo file(s), or already open :class:`DemoReader` objects to share. Every demo is checked
+            here (the reader's check: a file ``act3d data validate`` rejects raises :class:`DataError`),
+            except that images are decoded only when read: an undecodable one raises :class:`DataError`
+            then (:meth:`preload` reads every image the items use).
+        cameras: camera names to use, in this order (every demo must have them, all of one image size).
         augment: :class:`AugmentConfig`, or None for none.
         keyposes_per_item: None = one keypose per item; n = up to n consecutive keyposes of one
             episode per item (the window start is random).
@@ -76,14 +79,14 @@ class KeyposeDataset(torch.utils.data.Dataset):
 
     def __init__(
         self,
-        paths: str | os.PathLike | Sequence[str | os.PathLike],
+        paths: str | os.PathLike | DemoReader | Sequence[str | os.PathLike | DemoReader],
         cameras: Sequence[str],
         augment: AugmentConfig | None = None,
         keyposes_per_item: int | None = None,
         seed: int = 0,
         in_memory: bool = False,
     ):
-        paths = [paths] if isinstance(paths, str | os.PathLike) else list(paths)
+        paths = [paths] if isinstance(paths, str | os.PathLike | DemoReader) else list(paths)
         if not paths:
             raise DataError("KeyposeDataset: no demo file given")
         if not cameras:
@@ -96,10 +99,10 @@ class KeyposeDataset(torch.utils.data.Dataset):
         self.seed = seed
         self.epoch = 0
         self._frames: dict[tuple[int, int, int, str], CameraObservation] | None = {} if in_memory else None
-        self.readers = [DemoReader(p) for p in paths]
+        self.readers = [p if isinstance(p, DemoReader) else DemoReader(p) for p in paths]
         self.episodes = [ep for r in range(len(self.readers)) for ep in self._index(r)]
         if not self.episodes:
-            raise DataError(f"KeyposeDataset: no demo with keyposes in {[str(p) for p in paths]}")
+            raise DataError(f"KeyposeDataset: no demo in {[str(r.path) for r in self.readers]}")
         self.items = (
             [(e, k) for e, ep in enumerate(self.episodes) for k in range(len(ep.keyposes))]
             if keyposes_per_item is None
@@ -120,9 +123,7 @@ class KeyposeDataset(torch.utils.data.Dataset):
                     raise DataError(
                         f"{view.where}: camera {cam!r} is {view.image_size(cam)}, others are {size}"
                     )
-            keyposes = view.keypose_indices.astype(np.int64)
-            if keyposes.size == 0:
-                continue
+            keyposes = view.keypose_indices.astype(np.int64)  # checked by the reader: non-empty, increasing, < T
             frames = view.frame_indices
             obs_steps = np.concatenate([[0], keyposes[:-1]])
             pos = np.searchsorted(frames, obs_steps)

@@ -12,7 +12,10 @@ the table of every key in a demo group, and :func:`key_table_markdown` renders i
 from __future__ import annotations
 
 import json
+from collections import Counter
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -183,37 +186,244 @@ def coerce_demo(demo: Demo) -> Demo:
     )
 
 
-def _check_array(problems: list[str], name: str, arr, dtype: str, shape: tuple) -> bool:
-    """Append a message when ``arr`` has the wrong dtype or shape (``None`` = any size). True if ok."""
-    arr = np.asarray(arr)
-    ok = True
-    if arr.dtype != np.dtype(dtype):
-        problems.append(f"{name}: dtype {arr.dtype}, expected {dtype}")
-        ok = False
-    if arr.ndim != len(shape) or any(
-        s is not None and s != a for s, a in zip(shape, arr.shape, strict=False)
-    ):
-        want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
-        problems.append(f"{name}: shape {arr.shape}, expected {want}")
-        ok = False
-    return ok
+def _same_dtype(have, want) -> bool:
+    """Same kind and item size, byte order aside (a big-endian float64 is a float64); never a structured one."""
+    have, want = np.dtype(have), np.dtype(want)
+    return have.fields is None and have.subdtype is None and (have.kind, have.itemsize) == (want.kind, want.itemsize)
 
 
-def _check_finite(problems: list[str], name: str, arr) -> None:
-    bad = ~np.isfinite(np.asarray(arr, dtype=np.float64))
-    if bad.any():
-        problems.append(f"{name}: {int(bad.sum())} non-finite value(s)")
+def _check_array(problems: list[str], name: str, dtype, shape: tuple, want_dtype: str, want_shape: tuple) -> None:
+    """Append a message when ``dtype`` / ``shape`` differ from the wanted ones (``None`` = any size)."""
+    if not _same_dtype(dtype, want_dtype):
+        problems.append(f"{name}: dtype {dtype}, expected {want_dtype}")
+    if len(shape) != len(want_shape) or any(s is not None and s != a for s, a in zip(want_shape, shape, strict=False)):
+        want = "(" + ", ".join("?" if s is None else str(s) for s in want_shape) + ")"
+        problems.append(f"{name}: shape {tuple(shape)}, expected {want}")
 
 
-def _check_indices(problems: list[str], name: str, idx: np.ndarray, T: int, allow_empty: bool) -> None:
-    if idx.size == 0:
-        if not allow_empty:
-            problems.append(f"{name}: empty")
-        return
-    if np.any(np.diff(idx) <= 0):
-        problems.append(f"{name}: not strictly increasing")
-    if idx.min() < 0 or idx.max() >= T:
-        problems.append(f"{name}: values must lie in [0, {T - 1}], got [{idx.min()}, {idx.max()}]")
+class ArrayField(NamedTuple):
+    """One array of a demo: ``key`` on disk (``obs/front_rgb``), ``name`` in messages (the key's last part,
+    ``front_rgb``), its :data:`KEYS` entry, and where it lives in a :class:`Demo` (``camera`` or None, ``attr``)."""
+
+    key: str
+    name: str
+    spec: Key
+    camera: str | None
+    attr: str
+
+
+def array_fields(cameras: Sequence[str]) -> list[ArrayField]:
+    """Every array of a demo with these cameras, in :data:`KEYS` order."""
+    fields = []
+    for k in KEYS:
+        if k.kind != "dataset":
+            continue
+        if "{cam}" not in k.path:
+            fields.append(ArrayField(k.path, k.path.rsplit("/", 1)[-1], k, None, k.path.rsplit("/", 1)[-1]))
+            continue
+        attr = k.path.split("{cam}_", 1)[1]
+        fields += [ArrayField(camera_key(c, attr), f"{c}_{attr}", k, c, attr) for c in cameras]
+    return fields
+
+
+def valid_camera_name(name) -> bool:
+    return isinstance(name, str) and bool(name) and name.replace("_", "").isalnum()
+
+
+def _camera_problems(cameras) -> list[str]:
+    if not isinstance(cameras, list | tuple) or not all(isinstance(c, str) for c in cameras):
+        return ["cameras: must be a list of camera names"]
+    if not cameras:
+        return ["cameras: no camera"]
+    problems = [f"camera name {c!r}: use letters, digits and underscores" for c in cameras if not valid_camera_name(c)]
+    return problems + [f"cameras: {c!r} listed {n} times" for c, n in Counter(cameras).items() if n > 1]
+
+
+def _metadata_problem(value) -> str | None:
+    if not isinstance(value, dict):
+        return f"must be a dict, got {type(value).__name__}"
+    try:
+        json.dumps(value)
+    except (TypeError, ValueError, RecursionError) as err:
+        return f"not JSON-serialisable ({err})"
+    return None
+
+
+def _task_problem(value) -> str | None:
+    return None if isinstance(value, str) and value else "must be a non-empty string"
+
+
+def _variation_problem(value) -> str | None:
+    if isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_):
+        return None
+    return f"must be an int, got {type(value).__name__}"
+
+
+def _instructions_problem(value) -> str | None:
+    if isinstance(value, list | tuple) and value and all(isinstance(s, str) and s for s in value):
+        return None
+    return "must be a non-empty list of non-empty strings"
+
+
+_ATTRIBUTE_RULES = {
+    "task": _task_problem,
+    "variation": _variation_problem,
+    "instructions": _instructions_problem,
+    "metadata": _metadata_problem,
+}
+
+
+def attribute_problems(values: Mapping[str, object]) -> list[str]:
+    """One message per bad demo attribute in ``values`` (task, variation, instructions, cameras, metadata ->
+    value, as in :class:`Demo`; ``cameras`` a list of names). Attributes absent from ``values`` are not judged."""
+    problems = []
+    for name, value in values.items():
+        if name == "cameras":
+            problems += _camera_problems(value)
+        elif why := _ATTRIBUTE_RULES[name](value):
+            problems.append(f"{name}: {why}")
+    return problems
+
+
+def layout_problems(meta: Mapping[str, tuple], cameras: Sequence[str]) -> tuple[list[str], int | None]:
+    """Dtype and shape problems of a demo's arrays, judged from ``meta`` (field name -> (dtype, shape)) alone,
+    so a stored demo is judged before any of its values is read. Fields absent from ``meta`` are not judged
+    (the caller reports them). Returns the problems and T, the number of control steps (None if unknown)."""
+    problems: list[str] = []
+
+    def size(field: str, axis: int, ndim: int) -> int | None:
+        m = meta.get(field)
+        return int(m[1][axis]) if m is not None and len(m[1]) == ndim else None
+
+    def first(*values):
+        return next((v for v in values if v is not None), None)
+
+    steps = [f for f in STEP_FIELDS if f in meta]
+    T = (int(meta[steps[0]][1][0]) if meta[steps[0]][1] else 0) if steps else None
+    if T == 0:
+        problems.append(f"{steps[0]}: demo has zero control steps")
+    F = (int(meta["frame_indices"][1][0]) if meta["frame_indices"][1] else 0) if "frame_indices" in meta else None
+    if F == 0:
+        problems.append("frame_indices: demo has zero stored frames")
+    sizes = {"T": T, "J": first(size("joint_positions", 1, 2), size("joint_velocities", 1, 2)), "F": None, "K": None}
+    for f in array_fields(cameras):
+        if f.name not in meta:
+            continue
+        if f.camera is not None:  # H, W: this camera's rgb (else depth) image size
+            rgb, depth = f"{f.camera}_rgb", f"{f.camera}_depth"
+            sizes["H"] = first(size(rgb, 1, 4), size(depth, 1, 3))
+            sizes["W"] = first(size(rgb, 2, 4), size(depth, 2, 3))
+        dtype, shape = meta[f.name]
+        want = tuple(int(s) if s.isdigit() else sizes[s] for s in f.spec.shape)
+        _check_array(problems, f.name, dtype, shape, f.spec.dtype, want)
+    for name in INDEX_FIELDS:  # each entry is a distinct control step (also bounds what a scan reads)
+        n = size(name, 0, 1)
+        if n is not None and T is not None and n > T:
+            problems.append(f"{name}: {n} entries for {T} control steps")
+    for cam in cameras:
+        counts = {n: meta[f"{cam}_{n}"][1][:1] for n in CAMERA_FIELDS if f"{cam}_{n}" in meta}
+        if F is not None and any(c != (F,) for c in counts.values()):
+            listing = ", ".join(f"{n}={c[0] if c else '-'}" for n, c in counts.items())
+            problems.append(f"{cam}: mismatched frame counts ({listing}), frame_indices has {F}")
+    return problems, T
+
+
+VALUE_RULES = {
+    **{key: "finite" for key in STEP_FIELDS.values()},
+    "obs/ee_quat": "quat",
+    "frame_indices": "indices",
+    "keypose_indices": "nonempty indices",
+    "obs/{cam}_intrinsics": "intrinsics",
+    "obs/{cam}_extrinsics": "extrinsics",
+}  # by KEYS path; rgb: any value; depth: 0 / non-finite = invalid pixel
+
+
+class ValueScan:
+    """The value rules of one array (:data:`VALUE_RULES`: finite values, unit quaternions, fx, fy > 0, rigid
+    extrinsics, strictly increasing indices in [0, T - 1]), applied to consecutive blocks of its rows, so that a
+    stored array is checked without being read whole: :meth:`update` with each block in order, then :meth:`problems`.
+    """
+
+    def __init__(self, name: str, rule: str, num_steps: int | None = None):
+        self.name, self.rule, self.num_steps = name, rule, num_steps
+        self.rows = 0  # rows seen so far
+        self.nonfinite = 0
+        self.bad = 0  # finite rows that break the rule
+        self.first: tuple[int, float] | None = None  # (row, norm) of the first bad row
+        self.low = self.high = self.last = None  # indices: range and last value seen
+        self.unordered = False
+
+    def update(self, block) -> None:
+        block = np.asarray(block)
+        if block.dtype.kind not in "biuf":
+            return  # a non-numeric array is judged by its dtype alone
+        x = block.astype(np.float64, copy=False)
+        finite = np.isfinite(x)
+        self.nonfinite += int(finite.size - np.count_nonzero(finite))
+        if "indices" in self.rule:
+            self._indices(block[finite] if block.ndim == 1 else block[:0])
+        else:
+            self._rows(x, finite)
+        self.rows += block.shape[0] if block.ndim else 1
+
+    def _indices(self, v: np.ndarray) -> None:
+        if not v.size:
+            return
+        if np.any(v[1:] <= v[:-1]) or (self.last is not None and v[0] <= self.last):
+            self.unordered = True
+        lo, hi = v.min(), v.max()
+        self.low = lo if self.low is None else min(self.low, lo)
+        self.high = hi if self.high is None else max(self.high, hi)
+        self.last = v[-1]
+
+    def _rows(self, x: np.ndarray, finite: np.ndarray) -> None:
+        norm = None
+        if self.rule == "quat" and x.shape[1:] == (4,):
+            norm = np.linalg.norm(np.where(finite, x, 0.0), axis=-1)
+            bad = finite.all(-1) & (np.abs(norm - 1) > 1e-3)
+        elif self.rule == "intrinsics" and x.shape[1:] == (3, 3):
+            sane = (x[:, 0, 0] > 0) & (x[:, 1, 1] > 0) & np.isclose(x[:, 2], [0, 0, 1]).all(-1)
+            bad = finite.all((1, 2)) & ~sane
+        elif self.rule == "extrinsics" and x.shape[1:] == (4, 4):
+            ok = finite.all((1, 2))
+            bad = np.zeros(len(x), bool)
+            if not geometry.is_rigid_transform(x[ok]):  # one call in the usual case: every frame rigid
+                bad[ok] = [not geometry.is_rigid_transform(m) for m in x[ok]]
+        else:
+            return
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            if self.first is None:
+                self.first = (self.rows + j, float(norm[j]) if norm is not None else 0.0)
+            self.bad += int(np.count_nonzero(bad))
+
+    def problems(self) -> list[str]:
+        n, out = self.name, []
+        if self.nonfinite:
+            out.append(f"{n}: {self.nonfinite} non-finite value(s)")
+        if "indices" in self.rule:
+            if self.rows == 0 and self.rule == "nonempty indices":
+                out.append(f"{n}: empty")
+            if self.unordered:
+                out.append(f"{n}: not strictly increasing")
+            T = self.num_steps
+            if self.low is not None and T is not None and (self.low < 0 or self.high >= T):
+                out.append(f"{n}: values must lie in [0, {T - 1}], got [{self.low}, {self.high}]")
+        elif self.bad:
+            row, norm = self.first
+            out.append({
+                "quat": f"{n}: {self.bad} non-unit quaternion(s), first at step {row} (norm {norm:.4f})",
+                "intrinsics": f"{n}: need fx > 0, fy > 0 and last row [0, 0, 1] ({self.bad} frame(s), first at "
+                f"frame {row})",
+                "extrinsics": f"{n}: {self.bad} non-rigid transform(s), first at frame {row}",
+            }[self.rule])
+        return out
+
+
+def value_scan(array: ArrayField, num_steps: int | None) -> ValueScan | None:
+    """A fresh :class:`ValueScan` for ``array``, or None when its values are not judged (rgb, depth)."""
+    rule = VALUE_RULES.get(array.spec.path)
+    return None if rule is None else ValueScan(array.name, rule, num_steps)
 
 
 def validate_demo(demo: Demo) -> list[str]:
@@ -221,87 +431,21 @@ def validate_demo(demo: Demo) -> list[str]:
 
     Checks dtypes and shapes, consistent step / frame / joint counts, finite values (depth may hold
     non-finite = invalid), unit quaternions, rigid extrinsics, sane intrinsics, increasing in-range
-    frame and keypose indices, non-empty task and instructions.
+    frame and keypose indices, non-empty task and instructions. The same rules judge a stored demo
+    (:func:`act3d.data.store.validate_file`).
     """
-    problems: list[str] = []
-    if not isinstance(demo.task, str) or not demo.task:
-        problems.append("task: must be a non-empty string")
-    if not isinstance(demo.variation, int | np.integer) or isinstance(demo.variation, bool):
-        problems.append(f"variation: must be an int, got {type(demo.variation).__name__}")
-    instr = demo.instructions
-    if not isinstance(instr, list | tuple) or not instr or not all(isinstance(s, str) and s for s in instr):
-        problems.append("instructions: must be a non-empty list of non-empty strings")
-    try:
-        json.dumps(demo.metadata)
-    except (TypeError, ValueError) as err:
-        problems.append(f"metadata: not JSON-serialisable ({err})")
-
-    T = demo.num_steps
-    if T == 0:
-        problems.append("ee_position: demo has zero control steps")
-    J = np.shape(demo.joint_positions)[-1] if np.ndim(demo.joint_positions) == 2 else None
-    step_shapes = {
-        "ee_position": (T, 3),
-        "ee_quat": (T, 4),
-        "gripper_open": (T,),
-        "joint_positions": (T, J),
-        "joint_velocities": (T, J),
-        "ignore_collisions": (T,),
-    }
-    for name, shape in step_shapes.items():
-        path = STEP_FIELDS[name]
-        arr = getattr(demo, name)
-        if _check_array(problems, name, arr, key_spec(path).dtype, shape):
-            _check_finite(problems, name, arr)
-    if np.shape(demo.ee_quat) == (T, 4) and T and np.all(np.isfinite(demo.ee_quat)):
-        norms = np.linalg.norm(np.asarray(demo.ee_quat, dtype=np.float64), axis=-1)
-        bad = np.flatnonzero(np.abs(norms - 1) > 1e-3)
-        if bad.size:
-            problems.append(
-                f"ee_quat: {bad.size} non-unit quaternion(s), first at step {bad[0]} "
-                f"(norm {norms[bad[0]]:.4f})"
-            )
-
-    F = demo.num_frames
-    if _check_array(problems, "frame_indices", demo.frame_indices, "int64", (None,)):
-        _check_indices(problems, "frame_indices", np.asarray(demo.frame_indices), T, allow_empty=True)
-    if F == 0:
-        problems.append("frame_indices: demo has zero stored frames")
-    if _check_array(problems, "keypose_indices", demo.keypose_indices, "int64", (None,)):
-        _check_indices(problems, "keypose_indices", np.asarray(demo.keypose_indices), T, allow_empty=False)
-
-    if not demo.cameras:
-        problems.append("cameras: no camera")
-    for cam, frames in demo.cameras.items():
-        problems += _validate_camera(cam, frames, F)
-    return problems
-
-
-def _validate_camera(cam: str, frames: CameraFrames, F: int) -> list[str]:
-    problems: list[str] = []
-    if not cam or not cam.replace("_", "").isalnum():
-        problems.append(f"camera name {cam!r}: use letters, digits and underscores")
-    rgb_shape = np.shape(frames.rgb)
-    H, W = (rgb_shape[1], rgb_shape[2]) if len(rgb_shape) == 4 else (None, None)
-    counts = {name: np.shape(getattr(frames, name))[:1] for name in CAMERA_FIELDS}
-    if any(c != (F,) for c in counts.values()):
-        listing = ", ".join(f"{n}={c[0] if c else '-'}" for n, c in counts.items())
-        problems.append(f"{cam}: mismatched frame counts ({listing}), frame_indices has {F}")
-    _check_array(problems, f"{cam}_rgb", frames.rgb, "uint8", (None, H, W, 3))
-    _check_array(problems, f"{cam}_depth", frames.depth, "float32", (None, H, W))
-    if _check_array(problems, f"{cam}_intrinsics", frames.intrinsics, "float64", (None, 3, 3)):
-        K = np.asarray(frames.intrinsics)
-        if not np.all(np.isfinite(K)):
-            _check_finite(problems, f"{cam}_intrinsics", K)
-        elif K.size and (
-            np.any(K[:, 0, 0] <= 0) or np.any(K[:, 1, 1] <= 0) or not np.allclose(K[:, 2], [0, 0, 1])
-        ):
-            problems.append(f"{cam}_intrinsics: need fx > 0, fy > 0 and last row [0, 0, 1]")
-    if _check_array(problems, f"{cam}_extrinsics", frames.extrinsics, "float64", (None, 4, 4)):
-        T_wc = np.asarray(frames.extrinsics)
-        bad = [j for j in range(T_wc.shape[0]) if not geometry.is_rigid_transform(T_wc[j])]
-        if bad:
-            problems.append(f"{cam}_extrinsics: {len(bad)} non-rigid transform(s), first at frame {bad[0]}")
+    cameras = list(demo.cameras)
+    problems = attribute_problems({"task": demo.task, "variation": demo.variation, "instructions": demo.instructions,
+                                   "cameras": cameras, "metadata": demo.metadata})
+    fields = array_fields(cameras)
+    arrays = {f.name: np.asarray(getattr(demo.cameras[f.camera] if f.camera else demo, f.attr)) for f in fields}
+    layout, T = layout_problems({name: (a.dtype, a.shape) for name, a in arrays.items()}, cameras)
+    problems += layout
+    for f in fields:
+        scan = value_scan(f, T)
+        if scan is not None:
+            scan.update(arrays[f.name])
+            problems += scan.problems()
     return problems
 
 
