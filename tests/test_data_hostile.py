@@ -14,8 +14,9 @@ import pytest
 from fixtures_data import make_demo
 
 from act3d.data.dataset import KeyposeDataset
+from act3d.data.file_check import validate_file
 from act3d.data.schema import DataError, array_fields
-from act3d.data.store import DemoReader, DemoWriter, validate_file
+from act3d.data.store import DemoReader, DemoWriter
 
 TESTS = Path(__file__).parent
 SRC = TESTS.parent / "src"
@@ -366,7 +367,8 @@ BOMB_SCRIPT = textwrap.dedent(
     import h5py  # noqa: F401 (imports first: the limit bounds what reading the file allocates)
     from act3d.data.dataset import KeyposeDataset
     from act3d.data.schema import DataError
-    from act3d.data.store import DemoReader, validate_file
+    from act3d.data.file_check import validate_file
+    from act3d.data.store import DemoReader
     vm = int(re.search(r"VmSize:\\s+(\\d+) kB", open("/proc/self/status").read()).group(1)) * 1024
     limit = vm + {headroom}
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))

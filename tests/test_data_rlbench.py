@@ -12,9 +12,10 @@ from PIL import Image
 
 from act3d import geometry
 from act3d.cli import data as commands
+from act3d.data.file_check import validate_file
 from act3d.data.rlbench import DEPTH_SCALE, import_rlbench, load_episode
 from act3d.data.schema import DataError
-from act3d.data.store import DemoReader, validate_file
+from act3d.data.store import DemoReader
 
 SIZE = 16
 NEAR, FAR = 0.01, 3.0

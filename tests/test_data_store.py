@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from fixtures_data import make_demo
 
+from act3d.data.file_check import validate_file
 from act3d.data.schema import KEYS, DataError, key_table_markdown, validate_demo
-from act3d.data.store import DemoReader, DemoWriter, validate_file
+from act3d.data.store import DemoReader, DemoWriter
 
 TESTS = Path(__file__).parent
 SRC = TESTS.parent / "src"

@@ -82,7 +82,7 @@ def _fmt(v) -> str:
 
 
 def _validate(args: argparse.Namespace) -> int:
-    from act3d.data.store import validate_file
+    from act3d.data.file_check import validate_file
 
     problems = validate_file(args.file)
     for p in problems:

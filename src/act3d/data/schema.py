@@ -432,7 +432,7 @@ def validate_demo(demo: Demo) -> list[str]:
     Checks dtypes and shapes, consistent step / frame / joint counts, finite values (depth may hold
     non-finite = invalid), unit quaternions, rigid extrinsics, sane intrinsics, increasing in-range
     frame and keypose indices, non-empty task and instructions. The same rules judge a stored demo
-    (:func:`act3d.data.store.validate_file`).
+    (:func:`act3d.data.file_check.validate_file`).
     """
     cameras = list(demo.cameras)
     problems = attribute_problems({"task": demo.task, "variation": demo.variation, "instructions": demo.instructions,
