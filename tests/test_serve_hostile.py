@@ -397,9 +397,8 @@ def _concurrently(url: str, observations: list[Observation]) -> list:
     return results
 
 
-def test_concurrent_requests_run_as_one_batch_with_the_answers_they_get_alone(policy, monkeypatch):
-    observations = [observation(), observation("open the top drawer", (0.3, 0.1, 0.2)),
-                    observation("push the button", (0.5, -0.1, 0.25))]
+def count_predict_batch_calls(monkeypatch) -> list[int]:
+    """The batch size of every ``Act3DPolicy.predict_batch`` call from now on (the calls still run)."""
     calls = []
     original = Act3DPolicy.predict_batch
 
@@ -408,6 +407,13 @@ def test_concurrent_requests_run_as_one_batch_with_the_answers_they_get_alone(po
         return original(self, batch, **kwargs)
 
     monkeypatch.setattr(Act3DPolicy, "predict_batch", spy)
+    return calls
+
+
+def test_concurrent_requests_run_as_one_batch_with_the_answers_they_get_alone(policy, monkeypatch):
+    observations = [observation(), observation("open the top drawer", (0.3, 0.1, 0.2)),
+                    observation("push the button", (0.5, -0.1, 0.25))]
+    calls = count_predict_batch_calls(monkeypatch)
     alone = PolicyServer(policy, "127.0.0.1", 0, max_batch=1)
     srv, thread = running(alone)
     try:
@@ -432,14 +438,7 @@ def test_concurrent_requests_run_as_one_batch_with_the_answers_they_get_alone(po
 
 def test_a_request_the_model_refuses_fails_alone_and_the_rest_of_its_batch_is_answered(policy, monkeypatch):
     """No workspace check, so an all-invalid depth passes validation and the model refuses the batch."""
-    calls = []
-    original = Act3DPolicy.predict_batch
-
-    def spy(self, batch, **kwargs):
-        calls.append(len(batch))
-        return original(self, batch, **kwargs)
-
-    monkeypatch.setattr(Act3DPolicy, "predict_batch", spy)
+    calls = count_predict_batch_calls(monkeypatch)
     good = observation()
     blind = replace(good, cameras={n: replace(v, depth=np.zeros_like(v.depth)) for n, v in good.cameras.items()})
     as_served = wire.decode_observation(wire.unpack(wire.pack(wire.encode_observation(good))))  # depth in mm
