@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
-	$(PY) -m pip install -q -e '.[model,sim,dev,ray]'
+	$(PY) -m pip install -q -e '.[model,sim,dev,ray,calibrate]'
 	touch $@
 
 install: system-deps $(VENV)/.installed

@@ -92,7 +92,8 @@ def _loaded_after(code: str) -> set[str]:
 
 
 @pytest.mark.parametrize("module", ["act3d.robot.client", "act3d.robot.wire", "act3d.robot.sensors",
-                                    "act3d.robot.control_loop", "act3d.views"])
+                                    "act3d.robot.control_loop", "act3d.robot.recording",
+                                    "act3d.robot.calibration", "act3d.views"])
 def test_the_robot_side_imports_without_torch(module):
     loaded = _loaded_after(f"import {module}")
     assert "torch" not in loaded and "mujoco" not in loaded, sorted(loaded)

@@ -71,3 +71,23 @@ def detect_keyposes(
     if len(keyposes) > 1 and keyposes[-1] - 1 == keyposes[-2]:
         keyposes.pop(-2)
     return np.asarray(keyposes, dtype=np.int64)
+
+
+def motion_span(gripper_open, joint_velocities, config: KeyposeConfig | None = None, trim_start: bool = True) -> slice:
+    """The steps of a recording worth keeping: without the rest after the last motion (kept: its first
+    still step and the one after it) and, with ``trim_start``, the rest before the first motion (kept: the
+    step just before it), so that waiting at either end does not become keyposes.
+
+    gripper_open: (T,) 1 = open (binarised at 0.5); joint_velocities: (T, J) rad/s. Returns a slice of steps.
+    """
+    config = config or KeyposeConfig()
+    v = np.abs(np.asarray(joint_velocities, dtype=np.float64)).max(axis=1, initial=0.0)
+    g = np.asarray(gripper_open, dtype=np.float64) > 0.5
+    still = config.velocity_threshold
+    first = 0
+    while trim_start and first + 1 < len(v) and v[first + 1] <= still and g[first + 1] == g[first]:
+        first += 1
+    end = len(v) - 1
+    while end > first and v[end - 1] <= still and g[end - 1] == g[end]:
+        end -= 1
+    return slice(first, min(len(v), end + 2))

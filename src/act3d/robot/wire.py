@@ -2,8 +2,12 @@
 request / response schema with its validation.
 
 Arrays travel as the msgpack-numpy convention of current robot-learning policy servers: a map
-``{"__ndarray__": True, "dtype": "<f4", "shape": [H, W], "data": <raw C-order bytes>}``. Only plain numeric
-dtypes decode (no object arrays, so no pickle).
+``{"__ndarray__": True, "dtype": "<f4", "shape": [H, W], "data": <raw C-order bytes>}``. The server also reads
+the byte-string-keyed layouts of the common msgpack-numpy packers (:data:`ARRAY_LAYOUTS`): openpi's
+``{b"__ndarray__": True, b"dtype", b"shape", b"data"}`` (numpy scalars ``{b"__npgeneric__": True, b"dtype",
+b"data": value}``) and the ``msgpack_numpy`` package's ``{b"nd": True, b"type": "<f4", b"kind": b"",
+b"shape", b"data"}`` (scalars ``{b"nd": False, b"type", b"data": <bytes>}``). Only plain numeric dtypes decode
+(no object or structured arrays, so no pickle).
 
 Requests (one msgpack map per WebSocket binary message)::
 
@@ -88,18 +92,57 @@ def _show(value: Any) -> str:
     return _REPR.repr(value)
 
 
-def _array(obj: dict, field: str) -> np.ndarray:
-    """An ``__ndarray__`` map -> a writable array, or :class:`FieldError` naming ``field``."""
-    dtype_name, shape, data = obj.get("dtype"), obj.get("shape"), obj.get("data")
-    if not isinstance(dtype_name, str) or not isinstance(shape, list) or not isinstance(data, bytes):
-        raise FieldError(field, "malformed array (needs dtype: str, shape: list of ints, data: bin), got "
-                                f"dtype {_show(dtype_name)}, shape {_show(shape)}, data {type(data).__name__}")
+#: array-map layouts, one per packer: (array marker key, dtype key, shape key, data key, scalar marker key).
+#: A map whose array marker is True is an array; one whose scalar marker is True is a numpy scalar (the
+#: msgpack_numpy package marks scalars with its array marker False instead).
+ARRAY_LAYOUTS = (
+    ("__ndarray__", "dtype", "shape", "data", None),  # ours
+    (b"__ndarray__", b"dtype", b"shape", b"data", b"__npgeneric__"),  # openpi's msgpack_numpy.py
+    (b"nd", b"type", b"shape", b"data", None),  # the msgpack_numpy package
+)
+
+
+def _layout(obj: dict) -> tuple[tuple, bool] | None:
+    """(its :data:`ARRAY_LAYOUTS` entry, is_scalar) for an array or scalar map, None for any other map."""
+    for layout in ARRAY_LAYOUTS:
+        marker = obj.get(layout[0])
+        if marker is True:
+            return layout, False
+        if (layout[4] is not None and obj.get(layout[4]) is True) or (layout[0] == b"nd" and marker is False):
+            return layout, True
+    return None
+
+
+def _dtype(name: Any, field: str) -> np.dtype:
+    if isinstance(name, bytes) and len(name) <= 16:  # msgpack_numpy packed without use_bin_type
+        name = name.decode("ascii", "replace")
     try:
-        dtype = np.dtype(dtype_name) if len(dtype_name) <= 16 else None
+        dtype = np.dtype(name) if isinstance(name, str) and len(name) <= 16 else None
     except Exception:  # numpy parses dtype strings with several exception types
         dtype = None
     if dtype is None or dtype not in WIRE_DTYPES or dtype.byteorder == ">":
-        raise FieldError(field, f"array dtype {_show(dtype_name)} not allowed ({[d.str for d in WIRE_DTYPES]})")
+        raise FieldError(field, f"array dtype {_show(name)} not allowed ({[d.str for d in WIRE_DTYPES]})")
+    return dtype
+
+
+def _array(obj: dict, field: str, layout: tuple = ARRAY_LAYOUTS[0], scalar: bool = False) -> np.ndarray | Any:
+    """An array map of ``layout`` (:data:`ARRAY_LAYOUTS`) -> a writable array, a scalar map -> its Python number,
+    or :class:`FieldError` naming ``field``."""
+    _, dtype_key, shape_key, data_key, _ = layout
+    dtype_name, shape, data = obj.get(dtype_key), obj.get(shape_key), obj.get(data_key)
+    if scalar:
+        dtype = _dtype(dtype_name, field)
+        if isinstance(data, bytes) and len(data) == dtype.itemsize:  # msgpack_numpy: the raw bytes
+            return np.frombuffer(data, dtype=dtype)[0].item()
+        if isinstance(data, bool | int | float):  # openpi: the value itself
+            return data
+        raise FieldError(field, f"malformed scalar of dtype {dtype.str}: data {_show(data)}")
+    if layout[0] == b"nd" and obj.get(b"kind", b"") != b"":
+        raise FieldError(field, f"array kind {_show(obj.get(b'kind'))} not allowed (structured arrays are refused)")
+    if not isinstance(shape, list) or not isinstance(data, bytes) or not isinstance(dtype_name, str | bytes):
+        raise FieldError(field, "malformed array (needs dtype: str, shape: list of ints, data: bin), got "
+                                f"dtype {_show(dtype_name)}, shape {_show(shape)}, data {type(data).__name__}")
+    dtype = _dtype(dtype_name, field)
     if (len(shape) > MAX_ARRAY_DIMS
             or not all(isinstance(n, int) and not isinstance(n, bool) and 0 <= n < 2**31 for n in shape)):
         raise FieldError(field, f"array shape {_show(shape)}: expected at most {MAX_ARRAY_DIMS} integers "
@@ -122,12 +165,12 @@ def _child(path: str, key: Any) -> str:
 
 
 def _decode_arrays(root: Any) -> Any:
-    """Replace every ``__ndarray__`` map in ``root`` by its array (field named by its path) and refuse
-    nesting deeper than :data:`MAX_DEPTH`. Iterative: the walk itself cannot overflow the stack."""
+    """Replace every array / scalar map in ``root`` (any of :data:`ARRAY_LAYOUTS`) by its array or number (field
+    named by its path) and refuse nesting deeper than :data:`MAX_DEPTH`. Iterative: the walk itself cannot
+    overflow the stack."""
     def convert(value, path):
-        if isinstance(value, dict) and value.get("__ndarray__") is True:
-            return _array(value, path)
-        return value
+        found = _layout(value) if isinstance(value, dict) else None
+        return value if found is None else _array(value, path, *found)
 
     root = convert(root, "message")
     stack = [(root, "message", 1)]

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from act3d.data.keyposes import KeyposeConfig, detect_keyposes
+from act3d.data.keyposes import detect_keyposes, motion_span
 from act3d.data.schema import CameraFrames, Demo
 from act3d.errors import ConfigError
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig, SimEnv
@@ -53,13 +53,7 @@ class Trajectory:
 
     def trim_final_rest(self) -> None:
         """Keep the trailing rest steps only up to the first still step and the one after it."""
-        still = KeyposeConfig().velocity_threshold
-        v = np.abs(np.array(self.joint_velocities)).max(axis=1)
-        g = np.array(self.gripper_open)
-        end = len(v) - 1
-        while end > 0 and v[end - 1] <= still and g[end - 1] == g[end]:
-            end -= 1
-        keep = min(len(v), end + 2)
+        keep = motion_span(self.gripper_open, self.joint_velocities, trim_start=False).stop
         for name in self.__dataclass_fields__:
             del getattr(self, name)[keep:]
 

@@ -3,6 +3,8 @@ runs end to end without hardware."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from act3d.sim.env import SimEnv
 from act3d.sim.executor import ExecutionResult
 from act3d.types import Keypose, Observation
@@ -38,6 +40,11 @@ class SimRobot:
     def set_gripper(self, open: bool) -> None:
         position, quat = self.env.scene.ee_pose()
         self.env.step(Keypose(position, quat, gripper_open=bool(open)))
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The arm's 7 joint positions (rad) and velocities (rad/s), for recording
+        (:class:`act3d.robot.recording.JointStateRobot`)."""
+        return self.env.scene.arm_q(), self.env.scene.arm_qd()
 
     def close(self) -> None:
         self.env.close()
