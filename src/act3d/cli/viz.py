@@ -1,8 +1,9 @@
 """``act3d viz``: what a checkpoint sees and predicts for one observation, from a demo file or from a
-live simulator episode.
+live simulator episode; or, with ``--robot``, the calibration check of a live robot (no checkpoint).
 
     act3d viz --checkpoint DIR --data FILE --demo I --keypose K --out DIR
     act3d viz --checkpoint DIR --sim TASK --seed S [--variation V] --out DIR
+    act3d viz --robot package.module:factory --out DIR       # DIR/calibration.html + DIR/<camera>.png
 
 writes DIR/scene.html (interactive, works offline) and DIR/<camera>.png (predicted and true
 positions projected). From a demo file, the observation is the one the policy would act on before
@@ -19,11 +20,16 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "viz", help="interactive 3D page + per-camera PNGs of a checkpoint's prediction on one demo observation"
     )
-    p.add_argument("--checkpoint", required=True,
-                   help="checkpoint directory (config.json + model.safetensors, or a folder holding pretrained_model/)")
+    p.add_argument("--checkpoint",
+                   help="checkpoint directory (config.json + model.safetensors, or a folder holding pretrained_model/);"
+                        " required with --data and --sim")
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--data", help="demo file (.hdf5)")
     source.add_argument("--sim", metavar="TASK", help="a live simulator episode of TASK (see `act3d sim list`)")
+    source.add_argument("--robot", metavar="SPEC",
+                        help="calibration check of a live robot ('package.module:factory' or 'sim:TASK', as act3d "
+                             "record): every camera's point cloud in the base frame, fused, and the end effector "
+                             "drawn into every image")
     p.add_argument("--seed", type=int, default=0, help="--sim: episode seed (default 0)")
     p.add_argument("--variation", type=int, default=None, help="--sim: task variation (default: by seed)")
     p.add_argument("--demo", type=int, default=0, help="demo index in the file (default 0)")
@@ -63,6 +69,10 @@ def _viz(args: argparse.Namespace) -> int:
         parse_tasks(args.sim, "--sim")
     if args.max_points < 1:
         raise VizError(f"--max-points: expected >= 1, got {args.max_points}")
+    if args.robot:
+        return _robot_check(args)
+    if not args.checkpoint:
+        raise VizError("--checkpoint: required with --data and --sim")
     try:
         checkpoint = resolve_pretrained_model(args.checkpoint)
     except FileNotFoundError as err:
@@ -84,6 +94,23 @@ def _viz(args: argparse.Namespace) -> int:
     result = visualize_prediction(policy, observation, args.out, truth=truth, max_points=args.max_points,
                                   notes=[f"checkpoint {checkpoint}; {source}"])
     print(f"wrote {result.html}")
+    for path in result.images.values():
+        print(f"wrote {path}")
+    return 0
+
+
+def _robot_check(args: argparse.Namespace) -> int:
+    from act3d.cli.record import load_robot
+    from act3d.viz.calibration_check import calibration_check
+
+    robot = load_robot(args.robot)
+    try:
+        observation = robot.get_observation()
+    finally:
+        if callable(getattr(robot, "close", None)):
+            robot.close()
+    result = calibration_check(observation, args.out, max_points=args.max_points)
+    print(f"wrote {result.page}")
     for path in result.images.values():
         print(f"wrote {path}")
     return 0
