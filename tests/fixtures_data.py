@@ -7,6 +7,7 @@ import numpy as np
 
 from act3d import geometry
 from act3d.data.schema import CameraFrames, Demo
+from act3d.types import CameraObservation, Observation
 
 BOX_CENTER = np.array([0.5, 0.1, 0.0])  # floor-level centre; the top face is at z = BOX_HEIGHT
 BOX_HALF = 0.1
@@ -112,3 +113,14 @@ def make_demo(
         keypose_indices=keyposes.astype(np.int64),
         metadata={"seed": seed, "success": True},
     )
+
+
+def scene_observation(size: int = 32, instruction: str = "touch the red box", ee_position=(0.4, 0.0, 0.3),
+                      cameras=tuple(CAMERA_EYES)) -> Observation:
+    """One observation of the box scene from ``cameras`` at ``size`` px (what a robot would send)."""
+    views = {}
+    for name in cameras:
+        K, T = camera(name, size)
+        rgb, depth = render(K, T, size)
+        views[name] = CameraObservation(rgb, depth, K, T)
+    return Observation(views, instruction, np.array(ee_position, dtype=np.float64), np.array([1.0, 0, 0, 0]), 1.0)

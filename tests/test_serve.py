@@ -10,7 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from fixtures_data import camera, render
+from fixtures_data import scene_observation
 from fixtures_models import serve_subprocess, tiny_model
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
@@ -20,7 +20,7 @@ from act3d.robot import wire
 from act3d.robot.client import PolicyClient, ServerError
 from act3d.robot.sensors import depth_to_millimetres
 from act3d.robot.serve import PolicyServer, model_workspace
-from act3d.types import CameraObservation, Observation
+from act3d.types import Observation
 
 CAMERAS = ["front", "left"]
 
@@ -31,12 +31,7 @@ def policy():
 
 
 def observation(size: int = 48) -> Observation:
-    views = {}
-    for name in CAMERAS:
-        K, T = camera(name, size)
-        rgb, depth = render(K, T, size)
-        views[name] = CameraObservation(rgb, depth, K, T)
-    return Observation(views, "touch the red box", np.array([0.4, 0.0, 0.3]), np.array([1.0, 0, 0, 0]), 1.0)
+    return scene_observation(size, cameras=CAMERAS)
 
 
 @pytest.fixture

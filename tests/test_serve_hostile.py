@@ -19,7 +19,7 @@ import msgpack
 import numpy as np
 import pytest
 import torch
-from fixtures_data import camera, render
+from fixtures_data import camera, scene_observation
 from fixtures_models import tiny_model
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
@@ -31,7 +31,7 @@ from act3d.policy import Act3DPolicy
 from act3d.robot import wire
 from act3d.robot.client import PolicyClient
 from act3d.robot.serve import PolicyServer, model_workspace
-from act3d.types import CameraObservation, Observation
+from act3d.types import Observation
 
 CAMERAS = ["front", "left"]
 SIZE = 32
@@ -44,12 +44,7 @@ def policy():
 
 
 def observation(instruction: str = "touch the red box", ee_position=(0.4, 0.0, 0.3)) -> Observation:
-    views = {}
-    for name in CAMERAS:
-        K, T = camera(name, SIZE)
-        rgb, depth = render(K, T, SIZE)
-        views[name] = CameraObservation(rgb, depth, K, T)
-    return Observation(views, instruction, np.array(ee_position), np.array([1.0, 0, 0, 0]), 1.0)
+    return scene_observation(SIZE, instruction, ee_position, CAMERAS)
 
 
 def base_request() -> dict:

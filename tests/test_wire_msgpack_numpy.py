@@ -7,26 +7,21 @@ from __future__ import annotations
 import msgpack
 import numpy as np
 import pytest
-from fixtures_data import camera, render
+from fixtures_data import scene_observation
 from fixtures_models import tiny_model
 
 from act3d.errors import FieldError
 from act3d.policy import Act3DPolicy
 from act3d.robot import wire
 from act3d.robot.serve import PolicyServer, model_workspace
-from act3d.types import CameraObservation, Observation
+from act3d.types import Observation
 
 CAMERAS = ["front", "left"]
 SIZE = 32
 
 
 def observation() -> Observation:
-    views = {}
-    for name in CAMERAS:
-        K, T = camera(name, SIZE)
-        rgb, depth = render(K, T, SIZE)
-        views[name] = CameraObservation(rgb, depth, K, T)
-    return Observation(views, "touch the red box", np.array([0.4, 0.0, 0.3]), np.array([1.0, 0, 0, 0]), 1.0)
+    return scene_observation(SIZE, cameras=CAMERAS)
 
 
 def openpi_array(a: np.ndarray) -> dict:
