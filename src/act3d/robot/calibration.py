@@ -124,6 +124,17 @@ class Calibration:
 # -- input -------------------------------------------------------------------------------------------
 
 
+def _read_json(path: Path, what: str):
+    """The parsed JSON of ``path``; a missing file stays FileNotFoundError, anything unreadable is a
+    DataError naming the file ("not a readable <what>")."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise DataError(f"{path}: not a readable {what} ({err})") from err
+
+
 def read_poses(path: str | Path) -> dict[str, np.ndarray]:
     """A poses file -> image file name -> T_base_ee (4, 4).
 
@@ -131,12 +142,7 @@ def read_poses(path: str | Path) -> dict[str, np.ndarray]:
     (metres, unit quaternion xyzw) in the robot base frame, as ``Robot.get_observation`` reports it.
     """
     path = Path(path)
-    try:
-        raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise DataError(f"{path}: not a readable JSON file ({err})") from err
+    raw = _read_json(path, "JSON file")
     if not isinstance(raw, dict) or not raw:
         raise DataError(f"{path}: expected an object image name -> {{'position': [3], 'quat': [4]}}")
     poses = {}
@@ -339,12 +345,7 @@ def _matrix(path: Path, doc: dict, key: str, shape: tuple[int, int]) -> np.ndarr
 def read_calibration(path: str | Path) -> Calibration:
     """Read a file written by :func:`write_calibration`; numpy only. Errors name the file and the field."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise DataError(f"{path}: not a readable calibration file ({err})") from err
+    doc = _read_json(path, "calibration file")
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise DataError(f"{path}: format: expected {FORMAT!r} (a file written by `act3d calibrate`)")
     if doc.get("version") != VERSION:
