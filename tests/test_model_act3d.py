@@ -273,6 +273,8 @@ def test_checkpoint_with_mismatched_config_names_the_field(tmp_path):
         ("workspace_upper", (0.4, -0.5, 0.6), "workspace_lower"),
         ("num_ghost_points_train", 2, "num_ghost_points_train"),
         ("scene_crop_margin", -0.1, "scene_crop_margin"),
+        ("target_temperature", (0.01, 0.01), "target_temperature"),
+        ("target_temperature", 0.0, "target_temperature"),
     ],
 )
 def test_invalid_config_names_the_field(field, value, message):

@@ -64,7 +64,9 @@ class Act3DConfig(typed_config.TypedConfig):
     # features: a direct colour cue for small objects when the backbone is not aligned with language
     token_colour: bool = False
     # --- losses ---
-    target_temperature: float = 0.01  # metres: soft target softmax(-distance / temperature)
+    # metres: soft target softmax(-distance / temperature); one value for every stage, or one per stage
+    # (a smaller last-stage value asks for a sharper peak where millimetres matter)
+    target_temperature: float | CommaList[tuple[float, ...]] = 0.01
     position_loss_weight: float = 1.0
     rotation_loss_weight: float = 10.0
     gripper_loss_weight: float = 1.0
@@ -73,6 +75,8 @@ class Act3DConfig(typed_config.TypedConfig):
 
     def __post_init__(self) -> None:
         self.ball_diameters = tuple(float(d) for d in self.ball_diameters)
+        if isinstance(self.target_temperature, list | tuple):
+            self.target_temperature = tuple(float(t) for t in self.target_temperature)
         self.workspace_lower = tuple(float(v) for v in self.workspace_lower)
         self.workspace_upper = tuple(float(v) for v in self.workspace_upper)
         self.validate()
@@ -118,8 +122,18 @@ class Act3DConfig(typed_config.TypedConfig):
             )
         if self.scene_crop_margin is not None and not self.scene_crop_margin >= 0:
             raise ConfigError(f"scene_crop_margin={self.scene_crop_margin}: must be >= 0 metres or None")
-        if self.target_temperature <= 0 or self.position_scale <= 0 or self.rope_base <= 1:
-            raise ConfigError("target_temperature, position_scale must be > 0 and rope_base > 1")
+        temperatures = self.stage_temperatures()
+        if len(temperatures) != self.num_stages or any(t <= 0 for t in temperatures):
+            raise ConfigError(f"target_temperature={self.target_temperature}: needs one positive value, or "
+                              f"{self.num_stages} (one per stage) for num_stages={self.num_stages}")
+        if self.position_scale <= 0 or self.rope_base <= 1:
+            raise ConfigError("position_scale must be > 0 and rope_base > 1")
+
+    def stage_temperatures(self) -> tuple[float, ...]:
+        """The soft-target temperature of each stage (metres)."""
+        t = self.target_temperature
+        values = tuple(float(v) for v in t) if isinstance(t, list | tuple) else (float(t),)
+        return values * self.num_stages if len(values) == 1 else values
 
     # --- serialisation: to_dict / from_dict / save from TypedConfig ---
     @classmethod

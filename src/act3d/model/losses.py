@@ -19,6 +19,8 @@ from .config import Act3DConfig
 
 #: metres: a predicted position this close to the truth counts in ``position_within_2cm``
 WITHIN_2CM = 0.02
+#: metres: ``position_within_5mm`` (about the clearance of put_nut_on_peg's peg)
+WITHIN_5MM = 0.005
 
 
 @dataclass
@@ -48,8 +50,8 @@ def act3d_loss(output: Act3DOutput, targets: Targets, config: Act3DConfig) -> di
     """Loss terms (each a scalar) and their weighted sum under ``"total"``."""
     terms: dict[str, torch.Tensor] = {}
     position_terms = []
-    for s, stage in enumerate(output.stages):
-        soft = soft_position_targets(stage.ghost_points, targets.position.float(), config.target_temperature)
+    for s, (stage, temperature) in enumerate(zip(output.stages, config.stage_temperatures(), strict=True)):
+        soft = soft_position_targets(stage.ghost_points, targets.position.float(), temperature)
         ce = -(soft * F.log_softmax(stage.scores.float(), dim=-1)).sum(-1).mean()
         terms[f"position_stage{s}"] = ce
         position_terms.append(ce)
@@ -76,7 +78,7 @@ def act3d_loss(output: Act3DOutput, targets: Targets, config: Act3DConfig) -> di
 
 @torch.no_grad()
 def prediction_errors(output: Act3DOutput, targets: Targets) -> dict[str, torch.Tensor]:
-    """Per-batch diagnostics: position error (m) per stage and final, fraction of positions within 2 cm,
+    """Per-batch diagnostics: position error (m) per stage and final, fraction of positions within 2 cm and 5 mm,
     rotation error (rad), accuracies."""
     out = {}
     for s, stage in enumerate(output.stages):
@@ -84,6 +86,7 @@ def prediction_errors(output: Act3DOutput, targets: Targets) -> dict[str, torch.
     distance = (output.position - targets.position).norm(dim=-1)
     out["position_error"] = distance.mean()
     out["position_within_2cm"] = (distance < WITHIN_2CM).float().mean()
+    out["position_within_5mm"] = (distance < WITHIN_5MM).float().mean()
     dot = (output.quat * targets.quat).sum(-1).abs().clamp(max=1.0)
     out["rotation_error"] = (2 * torch.arccos(dot)).mean()
     out["gripper_accuracy"] = ((output.gripper_open_logit > 0).float() == targets.gripper_open).float().mean()

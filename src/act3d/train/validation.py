@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from act3d.data.dataset import KeyposeDataset
 from act3d.model import Act3D, Targets, prediction_errors
-from act3d.model.losses import WITHIN_2CM
+from act3d.model.losses import WITHIN_2CM, WITHIN_5MM
 from act3d.train.config import TrainConfig
 from act3d.train.data import TrainData, batch_to_model
 from act3d.train.distributed import DistContext
@@ -23,9 +23,10 @@ from act3d.train.sampling import make_loader
 def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batch_size: int, device: torch.device,
              bf16: bool = False, seed: int = 0, cache: BackboneFeatureCache | None = None) -> dict[str, float]:
     """Offline metrics on dataset items ``indices`` (eval mode, the config's evaluation ghost points):
-    position_error (m, final and per stage), position_within_2cm, rotation_error_deg, gripper_accuracy,
-    collision_accuracy (fractions), averaged over samples; and per task ``<task>/position_error``,
-    ``<task>/position_within_2cm`` (the mean error hides a task whose keyposes land on the wrong object)."""
+    position_error (m, final and per stage), position_within_2cm, position_within_5mm, rotation_error_deg,
+    gripper_accuracy, collision_accuracy (fractions), averaged over samples; and per task
+    ``<task>/position_error``, ``<task>/position_within_2cm`` (the mean error hides a task whose keyposes land
+    on the wrong object) and ``<task>/position_within_5mm`` (the precision a peg asks for)."""
     was_training = model.training
     model.eval()
     generator = torch.Generator(device=device).manual_seed(seed)
@@ -48,6 +49,7 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
     for task, errors in sorted(per_task.items()):
         metrics[f"{task}/position_error"] = float(np.mean(errors))
         metrics[f"{task}/position_within_2cm"] = float(np.mean(np.array(errors) < WITHIN_2CM))
+        metrics[f"{task}/position_within_5mm"] = float(np.mean(np.array(errors) < WITHIN_5MM))
     return metrics
 
 
@@ -69,7 +71,8 @@ def validate_and_log(model, data: TrainData, cache, config: TrainConfig, d: Dist
     tasks = sorted(k.split("/")[0] for k in metrics if k.endswith("/position_within_2cm"))
     by_task = ", ".join(f"{t} {metrics[f'{t}/position_within_2cm'] * 100:.0f}%" for t in tasks)
     tqdm.write(f"step {step} validation: position error {metrics['position_error'] * 100:.2f} cm "
-               f"(within 2 cm: {metrics['position_within_2cm'] * 100:.0f}%; {by_task}), "
+               f"(within 2 cm: {metrics['position_within_2cm'] * 100:.0f}%; {by_task}; "
+               f"within 5 mm: {metrics['position_within_5mm'] * 100:.0f}%), "
                f"rotation error {metrics['rotation_error_deg']:.1f} deg, "
                f"gripper accuracy {metrics['gripper_accuracy'] * 100:.0f}%")
     return metrics
