@@ -36,8 +36,9 @@ def test_each_stage_uses_its_own_target_temperature():
     mass = [torch.softmax(-distance / t, -1)[torch.arange(2), nearest].mean() for t in (0.01, 0.005, 0.0025)]
     assert mass[0] < mass[1] < mass[2]
     # one value means every stage: the same loss as that value written once per stage
-    one = act3d_loss(_output(ghost, scores, target, 3), _targets(target), Act3DConfig(target_temperature=0.005))
-    three = act3d_loss(_output(ghost, scores, target, 3), _targets(target), Act3DConfig(target_temperature=(0.005,) * 3))
+    output, truth = _output(ghost, scores, target, 3), _targets(target)
+    one = act3d_loss(output, truth, Act3DConfig(target_temperature=0.005))
+    three = act3d_loss(output, truth, Act3DConfig(target_temperature=(0.005,) * 3))
     assert float(one["position"]) == pytest.approx(float(three["position"]))
 
 

@@ -214,6 +214,22 @@ def test_feature_cache_matches_the_full_model(tmp_path, demos):
     assert {p: p.stat().st_mtime_ns for p in key.iterdir()} == before
 
 
+def test_yaw_rotation_trains_with_the_feature_cache(tmp_path, demos):
+    """A yaw rotation changes xyz, targets and proprioception but not the images, so the cached maps still
+    match: the same losses as running the backbone on every rotated sample, and not those of no rotation."""
+    train_file, _ = demos
+    common = ("model.backbone=efficientnet_lite0", "model.backbone_pretrained=false", "optim.steps=3")
+    yaw = ("data.augment=true", "data.scale_range=null", "data.max_yaw=0.4")
+    direct = train(tiny_config(train_file, tmp_path / "direct", *common, *yaw))
+    cached = train(tiny_config(train_file, tmp_path / "cached", *common, *yaw, "data.feature_cache=true"))
+    plain = train(tiny_config(train_file, tmp_path / "plain", *common, "data.feature_cache=true"))
+    assert np.allclose(cached.losses, direct.losses, rtol=2e-3)
+    assert not np.allclose(cached.losses, plain.losses, rtol=1e-2)
+    with pytest.raises(ConfigError, match=r"data\.feature_cache: needs data\.augment=false or data\.scale_range=null"):
+        tiny_config(train_file, tmp_path / "x", *common, "data.augment=true", "data.max_yaw=0.4",
+                    "data.feature_cache=true")
+
+
 def test_command_line(tmp_path, demos, capsys):
     train_file, _ = demos
     config = tiny_config(train_file, tmp_path / "unused", "optim.steps=2")

@@ -48,6 +48,12 @@ class AugmentConfig:
                 "AugmentConfig.yaw_center (3,) is required when max_yaw > 0 (use the workspace centre)"
             )
 
+    @property
+    def changes_images(self) -> bool:
+        """True when the images change (rescale-crop); a yaw rotation changes only xyz, targets and
+        proprioception, so features computed from the stored images stay valid (feature cache)."""
+        return self.scale_range is not None
+
 
 def _uniform(lo: float, hi: float, generator: torch.Generator) -> float:
     return float(lo + (hi - lo) * torch.rand((), generator=generator))

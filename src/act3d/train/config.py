@@ -38,15 +38,16 @@ class DataConfig:
     paths: training demo files (.hdf5). val_paths: held-out demo files; or, when empty, val_fraction
     of the training files' demos is held out (every 1/val_fraction-th demo, by index: deterministic).
     cameras: camera names in model order. image_size: [H, W] pixels; the stored images must have it.
-    augment: random rescale-crop with scale_range (one scale, as the public code); max_yaw radians about the workspace
-    centre (0 = off). keyposes_per_item: None = one keypose per sample; n = up to n consecutive
+    augment: random rescale-crop with scale_range (one scale, as the public code; null = none); max_yaw radians
+    about the workspace centre (0 = off). keyposes_per_item: None = one keypose per sample; n = up to n consecutive
     keyposes of one episode per sample (as the reference batches).
     sample_by: "keypose" = every training item equally often; "episode" = every demo equally often (a random
     item of it each time), so tasks with few keyposes per demo are not under-trained in a multi-task mix.
     auto_bounds: true = workspace box from the training data (+ bounds_margin metres), written into
     model.workspace_lower/upper; false = model.workspace_lower/upper as given (checked against the data).
-    feature_cache: precompute the frozen backbone's maps once per stored frame (needs augment=false, a
-    frozen backbone and keyposes_per_item=None); cache_dir defaults to <output_dir>/feature_cache.
+    feature_cache: precompute the frozen backbone's maps once per stored frame (needs no rescale-crop, i.e.
+    augment=false or scale_range=null: a yaw rotation keeps the images; a frozen backbone and
+    keyposes_per_item=None); cache_dir defaults to <output_dir>/feature_cache.
     in_memory: keep decoded frames (and feature-cache entries) in RAM after their first read: the same
     samples without the per-step gzip HDF5 reads; about 0.46 MB + 0.9 MB per stored frame for 4 cameras at
     128x128 (x4 at 256x256), per training process, so only for data that fits in memory.
@@ -60,7 +61,7 @@ class DataConfig:
     cameras: CommaList[list[str]] = field(default_factory=lambda: ["front", "left_shoulder", "right_shoulder", "wrist"])
     image_size: CommaList[tuple[int, int]] = (256, 256)
     augment: bool = True
-    scale_range: CommaList[tuple[float, float]] = (0.75, 1.25)
+    scale_range: CommaList[tuple[float, float]] | None = (0.75, 1.25)
     max_yaw: float = 0.0
     keyposes_per_item: int | None = None
     sample_by: str = "keypose"
@@ -147,7 +148,7 @@ class TrainConfig(typed_config.TypedConfig):
             raise ConfigError(f"data.val_fraction={d.val_fraction}: must be in [0, 1)")
         if d.val_paths and d.val_fraction:
             raise ConfigError("data.val_fraction: set it or data.val_paths, not both")
-        if not 0 < d.scale_range[0] <= d.scale_range[1]:
+        if d.scale_range is not None and not 0 < d.scale_range[0] <= d.scale_range[1]:
             raise ConfigError(f"data.scale_range={list(d.scale_range)}: needs 0 < min <= max")
         if d.max_yaw < 0:
             raise ConfigError(f"data.max_yaw={d.max_yaw}: must be >= 0")
@@ -160,8 +161,9 @@ class TrainConfig(typed_config.TypedConfig):
         if d.num_workers < 0:
             raise ConfigError(f"data.num_workers={d.num_workers}: must be >= 0")
         if d.feature_cache:
-            if d.augment:
-                raise ConfigError("data.feature_cache: needs data.augment=false (augmented images change the features)")
+            if d.augment and d.scale_range is not None:
+                raise ConfigError("data.feature_cache: needs data.augment=false or data.scale_range=null (rescale-crop "
+                                  "changes the images, so the features; a yaw rotation alone keeps them)")
             if self.model.backbone == "none":
                 raise ConfigError("data.feature_cache: model.backbone='none' is trainable, nothing to cache")
             if d.keyposes_per_item is not None:

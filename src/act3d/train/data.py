@@ -95,7 +95,8 @@ def prepare_data(config: TrainConfig) -> TrainData:
     augment = None
     if d.augment:
         center = tuple(float(v) for v in bounds.center) if d.max_yaw > 0 else None
-        augment = AugmentConfig(scale_range=tuple(d.scale_range), max_yaw=d.max_yaw, yaw_center=center)
+        scale = tuple(d.scale_range) if d.scale_range is not None else None
+        augment = AugmentConfig(scale_range=scale, max_yaw=d.max_yaw, yaw_center=center)
     train = KeyposeDataset(readers, d.cameras, augment, d.keyposes_per_item, config.seed, d.in_memory)
     offsets = np.cumsum([0] + [len(r) for r in train.readers])
     train_indices, val_indices, val = list(range(len(train))), [], None

@@ -40,15 +40,16 @@ def backbone_id(config: Act3DConfig) -> str:
 class BackboneFeatureCache:
     """Backbone maps for the items of a :class:`KeyposeDataset` (one keypose per item).
 
-    dataset: the (unaugmented) dataset; root: cache folder; config: the model config (backbone id).
+    dataset: a dataset whose images are not augmented (a yaw rotation is fine: it keeps the images);
+    root: cache folder; config: the model config (backbone id).
     in_memory: keep each entry in RAM (float16, as stored) after its first read: about 0.9 MB per stored
     frame for EfficientNet-Lite0 with 4 cameras at 128x128.
     """
 
     def __init__(self, dataset: KeyposeDataset, root: str | os.PathLike, config: Act3DConfig,
                  image_size: tuple[int, int], in_memory: bool = False):
-        if dataset.keyposes_per_item is not None or dataset.augment is not None:
-            raise ConfigError("BackboneFeatureCache: needs one keypose per item and no augmentation")
+        if dataset.keyposes_per_item is not None or (dataset.augment is not None and dataset.augment.changes_images):
+            raise ConfigError("BackboneFeatureCache: needs one keypose per item and no augmentation of the images")
         self.dataset = dataset
         self._entries: dict[tuple[int, str], dict[str, torch.Tensor]] | None = {} if in_memory else None
         ident = backbone_id(config)
