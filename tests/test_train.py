@@ -47,6 +47,12 @@ def test_end_to_end_train_checkpoint_resume_evaluate(tmp_path, demos):
     # one task in the validation file: its breakdown is the overall figure
     assert first.val_metrics["lift_box/position_error"] == pytest.approx(first.val_metrics["position_error"])
     assert first.val_metrics["lift_box/position_within_2cm"] == pytest.approx(first.val_metrics["position_within_2cm"])
+    # per keypose index (each held-out demo has the same 5 keyposes): together they are the overall figures
+    for name, overall in (("position_error", "position_error"), ("rotation_error_deg", "rotation_error_deg"),
+                          ("position_within_5mm", "position_within_5mm")):
+        per_keypose = [first.val_metrics[f"lift_box/keypose{k}/{name}"] for k in range(5)]
+        assert np.mean(per_keypose) == pytest.approx(first.val_metrics[overall], rel=1e-4, abs=1e-6)
+    assert not any(k.startswith("lift_box/keypose5/") for k in first.val_metrics)
     # continue to 6 steps with --resume: only the step count may change
     config.optim.steps = 6
     second = train(config, resume=True)

@@ -46,6 +46,12 @@ def quaternion_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return torch.minimum(plus, minus)
 
 
+def rotation_angle(quat: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B, 4), (B, 4) unit xyzw quaternions -> (B,) angle of the rotation between them, radians (q ~ -q)."""
+    dot = (quat * target).sum(-1).abs().clamp(max=1.0)
+    return 2 * torch.arccos(dot)
+
+
 def act3d_loss(output: Act3DOutput, targets: Targets, config: Act3DConfig) -> dict[str, torch.Tensor]:
     """Loss terms (each a scalar) and their weighted sum under ``"total"``."""
     terms: dict[str, torch.Tensor] = {}
@@ -87,8 +93,7 @@ def prediction_errors(output: Act3DOutput, targets: Targets) -> dict[str, torch.
     out["position_error"] = distance.mean()
     out["position_within_2cm"] = (distance < WITHIN_2CM).float().mean()
     out["position_within_5mm"] = (distance < WITHIN_5MM).float().mean()
-    dot = (output.quat * targets.quat).sum(-1).abs().clamp(max=1.0)
-    out["rotation_error"] = (2 * torch.arccos(dot)).mean()
+    out["rotation_error"] = rotation_angle(output.quat, targets.quat).mean()
     out["gripper_accuracy"] = ((output.gripper_open_logit > 0).float() == targets.gripper_open).float().mean()
     out["collision_accuracy"] = (
         ((output.ignore_collisions_logit > 0).float() == targets.ignore_collisions).float().mean()
