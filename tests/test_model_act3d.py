@@ -382,3 +382,23 @@ def test_anchor_to_ground_truth_false_anchors_training_on_the_prediction():
     y = predicted(random_inputs(), target_position=target, generator=torch.Generator().manual_seed(0))
     assert torch.allclose(x.stages[1].anchor, target)
     assert torch.allclose(y.stages[1].anchor, y.stages[0].selected) and not torch.allclose(y.stages[1].anchor, target)
+
+
+def test_ghost_at_gripper_adds_the_gripper_position_as_a_candidate_and_keeps_the_others():
+    torch.manual_seed(0)
+    plain, with_gripper = _same_weights(small_config(token_colour=True), ghost_at_gripper=True)
+    inputs = random_inputs()
+    a = run(plain, inputs)
+    b = run(with_gripper, inputs)
+    # stage 0 samples the same box points, then adds the gripper's position, whose score leaves the others alone
+    assert torch.equal(b.stages[0].ghost_points[:, :-1], a.stages[0].ghost_points)
+    assert torch.allclose(b.stages[0].scores[:, :-1], a.stages[0].scores, atol=1e-5)
+    for stage in b.stages:
+        assert torch.equal(stage.ghost_points[:, -1], inputs.ee_position)
+        assert stage.scores.shape[1] == stage.ghost_points.shape[1]
+    # still translation-equivariant: the extra candidate moves with the gripper
+    t = torch.tensor([0.2, -0.1, 0.05])
+    moved = run(model_with_bounds(with_gripper, t), translated(inputs, t))
+    for s, m in zip(b.stages, moved.stages, strict=True):
+        assert torch.allclose(s.scores, m.scores, atol=1e-3, rtol=1e-3)
+    assert torch.allclose(b.position + t, moved.position, atol=1e-5)

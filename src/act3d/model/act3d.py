@@ -345,8 +345,10 @@ class Act3D(nn.Module):
                         )
                         context = fine_cache = self._context(tokens, pos, mask, proprio, language)
                     query_pos = anchor[:, None]
+                if cfg.ghost_at_gripper:
+                    ghost = torch.cat([ghost, inputs.ee_position[:, None].to(ghost.dtype)], dim=1)
                 module = 0 if cfg.weight_tying else s
-                ghost_feat, ghost_rot = self._encode_position(self.ghost_embed.expand(B, per_stage, C), ghost)
+                ghost_feat, ghost_rot = self._encode_position(self.ghost_embed.expand(B, ghost.shape[1], C), ghost)
                 ghost_feat = self.ghost_attention[module](ghost_feat, ghost_rot, context)
                 if query_pos is None:
                     query_in, query_rot = query, None

@@ -54,6 +54,9 @@ class Act3DConfig(typed_config.TypedConfig):
     weight_tying: bool = True  # the same attention modules serve every stage
     anchor_to_ground_truth: bool = True  # training: centre fine stages on the true position
     regress_offset: bool = False  # add a regressed offset to the last stage's selected point
+    # every stage also scores the current gripper position as one more ghost point, so a keypose that
+    # stays where the gripper is (a grasp or a release) can be chosen exactly (not in the paper)
+    ghost_at_gripper: bool = False
     # --- workspace (set from the data: act3d.data bounds) ---
     workspace_lower: CommaList[tuple[float, float, float]] = (-0.5, -0.5, 0.0)
     workspace_upper: CommaList[tuple[float, float, float]] = (0.5, 0.5, 1.0)
