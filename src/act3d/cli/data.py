@@ -1,4 +1,4 @@
-"""``act3d data`` subcommands: inspect, validate, import-rlbench, viz."""
+"""``act3d data`` subcommands: inspect, validate, score, import-rlbench, viz."""
 
 from __future__ import annotations
 
@@ -41,6 +41,14 @@ def register(subparsers) -> None:
         "records it): 0 = plan with collision checking (default), 1 = ignore collisions",
     )
     p.set_defaults(func=_import_rlbench)
+
+    p = sub.add_parser("score", help="a checkpoint's keypose errors on recorded demos, per task and keypose (offline)")
+    p.add_argument("checkpoint", help="pretrained_model folder, checkpoints/<step> folder, or training output folder")
+    p.add_argument("files", nargs="+", help="demo files (.hdf5) with the checkpoint's cameras and image size")
+    p.add_argument("--batch-size", type=int, default=8, help="samples per forward pass (default 8)")
+    p.add_argument("--seed", type=int, default=0, help="ghost-point sampling seed (default 0)")
+    p.add_argument("--out", help="also write scores.json into this folder")
+    p.set_defaults(func=_score)
 
     p = sub.add_parser("viz", help="a demo's keyposes as a 3D path over its point cloud, its images at the keyposes")
     p.add_argument("file", help="demo file (.hdf5)")
@@ -90,6 +98,17 @@ def _validate(args: argparse.Namespace) -> int:
     if not problems:
         print(f"{args.file}: ok")
     return 1 if problems else 0
+
+
+def _score(args: argparse.Namespace) -> int:
+    from act3d.workflows.demo_scores import score_demos, score_table, write_scores
+
+    scores = score_demos(args.checkpoint, args.files, batch_size=args.batch_size, seed=args.seed)
+    print(f"{scores['checkpoint']}: {scores['samples']} keyposes from {len(args.files)} file(s)")
+    print(score_table(scores))
+    if args.out:
+        print(f"scores: {write_scores(scores, args.out)}")
+    return 0
 
 
 def _import_rlbench(args: argparse.Namespace) -> int:

@@ -5,6 +5,7 @@ A sample pairs the observation at keypose k - 1 (or at step 0 for k = 0) with th
 
     rgb (N, 3, H, W) float32 in [0, 1]      xyz (N, 3, H, W) float32 world metres (0 where invalid)
     valid (N, H, W) bool                    instruction: str        task: str      variation: int64 ()
+    keypose_index: int64 () k, 0 = the episode's first keypose
     ee_position (3,) float32 m              ee_quat (4,) float32 xyzw             gripper_open () float32
     target_position (3,) float32 m          target_quat (4,) float32 xyzw
     target_gripper_open () float32          target_ignore_collisions () float32
@@ -35,6 +36,7 @@ TENSOR_KEYS = (
     "xyz",
     "valid",
     "variation",
+    "keypose_index",
     "ee_position",
     "ee_quat",
     "gripper_open",
@@ -210,6 +212,7 @@ class KeyposeDataset(torch.utils.data.Dataset):
             "instruction": ep.instructions[int(torch.randint(0, len(ep.instructions), (), generator=gen))],
             "task": ep.task,
             "variation": torch.tensor(ep.variation, dtype=torch.int64),
+            "keypose_index": torch.tensor(k, dtype=torch.int64),
             "ee_position": f32(s["ee_position"][obs_step]),
             "ee_quat": f32(geometry.quat_normalize(s["ee_quat"][obs_step])),
             "gripper_open": f32(s["gripper_open"][obs_step]),

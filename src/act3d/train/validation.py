@@ -26,18 +26,17 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
     position_error (m, final and per stage), position_within_2cm, position_within_5mm, rotation_error_deg,
     gripper_accuracy, collision_accuracy (fractions), averaged over samples; and per task
     ``<task>/position_error``, ``<task>/position_within_2cm`` (the mean error hides a task whose keyposes land
-    on the wrong object) and ``<task>/position_within_5mm`` (the precision a peg asks for); and per task and
-    keypose index k (0 = the episode's first keypose) ``<task>/keypose<k>/position_error``,
-    ``.../position_within_5mm`` and ``.../rotation_error_deg``: which step of a task is off."""
+    on the wrong object), ``<task>/position_within_5mm`` (the precision a peg asks for) and
+    ``<task>/rotation_error_deg``; and the same four per task and keypose index k (0 = the episode's first
+    keypose) as ``<task>/keypose<k>/...``: which step of a task is off."""
     was_training = model.training
     model.eval()
     generator = torch.Generator(device=device).manual_seed(seed)
     chunks = [[(0, i) for i in indices[s:s + batch_size]] for s in range(0, len(indices), batch_size)]
     totals: dict[str, float] = {}
-    per_task: dict[str, list[float]] = {}
-    per_keypose: dict[tuple[str, int], list[tuple[float, float]]] = {}
+    groups: dict[str, list[tuple[float, float]]] = {}  # "<task>" and "<task>/keypose<k>" -> (metres, degrees)
     count = 0
-    for chunk, batch in zip(chunks, make_loader(dataset, cache, chunks, 0), strict=True):
+    for batch in make_loader(dataset, cache, chunks, 0):
         inputs, targets, features = batch_to_model(model, batch, device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
             out = model(inputs, generator=generator, backbone_features=features)
@@ -47,20 +46,18 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
         count += n
         position = (out.position - targets.position).norm(dim=-1).tolist()
         rotation = torch.rad2deg(rotation_angle(out.quat, targets.quat)).tolist()
-        for (_, item), task, error, angle in zip(chunk, batch["task"], position, rotation, strict=True):
-            per_task.setdefault(task, []).append(error)
-            per_keypose.setdefault((task, int(dataset.items[item][1])), []).append((error, angle))
+        keyposes = batch["keypose_index"].tolist()
+        for task, k, error, angle in zip(batch["task"], keyposes, position, rotation, strict=True):
+            for group in (task, f"{task}/keypose{k}"):
+                groups.setdefault(group, []).append((error, angle))
     model.train(was_training)
     metrics = {k: v / count for k, v in totals.items()}
-    for task, errors in sorted(per_task.items()):
-        metrics[f"{task}/position_error"] = float(np.mean(errors))
-        metrics[f"{task}/position_within_2cm"] = float(np.mean(np.array(errors) < WITHIN_2CM))
-        metrics[f"{task}/position_within_5mm"] = float(np.mean(np.array(errors) < WITHIN_5MM))
-    for (task, k), pairs in sorted(per_keypose.items()):
+    for group, pairs in sorted(groups.items()):
         errors, angles = np.array(pairs).T
-        metrics[f"{task}/keypose{k}/position_error"] = float(errors.mean())
-        metrics[f"{task}/keypose{k}/position_within_5mm"] = float((errors < WITHIN_5MM).mean())
-        metrics[f"{task}/keypose{k}/rotation_error_deg"] = float(angles.mean())
+        metrics[f"{group}/position_error"] = float(errors.mean())
+        metrics[f"{group}/position_within_2cm"] = float((errors < WITHIN_2CM).mean())
+        metrics[f"{group}/position_within_5mm"] = float((errors < WITHIN_5MM).mean())
+        metrics[f"{group}/rotation_error_deg"] = float(angles.mean())
     return metrics
 
 
