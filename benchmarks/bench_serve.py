@@ -1,18 +1,21 @@
 """Policy-server latency (p50 / p95) per request size and per number of concurrent clients, as JSON.
 
 Concurrent clients are measured with dynamic batching off ("before": ``max_batch=1``, one inference at a time)
-and on ("after"), with the ratios.
+and on ("after"), with the ratios; with ``--before-source DIR`` the "before" server is instead the server of
+another checkout of this project (e.g. ``git worktree add DIR <commit>``), run from ``DIR/src`` as it was then.
 
-Each server runs in its own process on 127.0.0.1 (workspace checks on) with an untrained model of a training
-config (``cpu-quickstart`` by default: EfficientNet-Lite0 + MiniLM, 4 cameras at 128 x 128, 3000 inference
-ghost points; random weights, same speed). Clients send four synthetic RGB-D views of a floor and a box and
-measure the round trip; the server reports its decode (unpack, validate, crop / resize, workspace check,
-instruction encoding), queue wait, inference seconds and batch size. Both servers stay up for the whole run
-and the client counts alternate between them, so a change of machine load hits both alike.
+Each server runs in its own process on 127.0.0.1 (workspace checks on) with an untrained model (built in that
+process, by that process's code) of a training config (``cpu-quickstart`` by default: EfficientNet-Lite0 +
+MiniLM, 4 cameras at 128 x 128, 3000 inference ghost points; random weights, same speed). Clients send four
+synthetic RGB-D views of a floor and a box and measure the round trip; the server reports its decode (unpack,
+validate, crop / resize, workspace check, instruction encoding), queue wait, inference seconds and batch size.
+Both servers stay up for the whole run and the client counts alternate between them, so a change of machine
+load hits both alike.
 
     python benchmarks/bench_serve.py                             # every size, then 1 / 4 / 20 clients
     python benchmarks/bench_serve.py --sizes --clients 1 4 20 --requests 10     # concurrency only
     python benchmarks/bench_serve.py --sizes 128x128 --depth-units mm --clients 2 --requests 2   # smoke
+    python benchmarks/bench_serve.py --sizes --clients 1 4 20 --before-source /tmp/old   # an older server
 """
 
 from __future__ import annotations
@@ -24,7 +27,6 @@ import re
 import statistics
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -72,16 +74,21 @@ def percentile_ms(seconds: list[float], q: float) -> float:
 
 def summarise(timings: list[dict]) -> dict:
     """Round-trip p50 / p95 / max / mean, the server's total max and its decode, wait and inference p50 (ms),
-    mean batch size."""
+    mean batch size; a server timing an older server does not report is left out."""
     def ms(key, q):
         return percentile_ms([t[key] for t in timings], q)
 
-    return {"requests": len(timings), "p50_ms": ms("round_trip_s", 0.5), "p95_ms": ms("round_trip_s", 0.95),
-            "max_ms": ms("round_trip_s", 1.0), "server_max_ms": ms("server_s", 1.0),
-            "mean_ms": round(1000 * statistics.fmean(t["round_trip_s"] for t in timings), 1),
-            "server_decode_p50_ms": ms("decode_s", 0.5), "wait_p50_ms": ms("wait_s", 0.5),
-            "inference_p50_ms": ms("inference_s", 0.5),
-            "mean_batch_size": round(statistics.fmean(t["batch_size"] for t in timings), 2)}
+    out = {"requests": len(timings), "p50_ms": ms("round_trip_s", 0.5), "p95_ms": ms("round_trip_s", 0.95),
+           "max_ms": ms("round_trip_s", 1.0),
+           "mean_ms": round(1000 * statistics.fmean(t["round_trip_s"] for t in timings), 1)}
+    reported = {k for k in timings[0] if all(t.get(k) is not None for t in timings)}
+    for name, key, q in (("server_max_ms", "server_s", 1.0), ("server_decode_p50_ms", "decode_s", 0.5),
+                         ("wait_p50_ms", "wait_s", 0.5), ("inference_p50_ms", "inference_s", 0.5)):
+        if key in reported:
+            out[name] = ms(key, q)
+    if "batch_size" in reported:
+        out["mean_batch_size"] = round(statistics.fmean(t["batch_size"] for t in timings), 2)
+    return out
 
 
 def measure(url: str, obs, clients: int, requests: int, depth_unit: str = "mm") -> dict:
@@ -121,11 +128,16 @@ def measure(url: str, obs, clients: int, requests: int, depth_unit: str = "mm") 
     return {**summarise(timings), "requests_per_s": round(len(timings) / wall, 2)}
 
 
-def start_server(checkpoint: Path, args, max_batch: int, window_ms: float) -> tuple[subprocess.Popen, str]:
-    """This script in ``--serve`` mode, in its own process; returns it and its URL once it listens."""
-    cmd = [sys.executable, __file__, "--serve", str(checkpoint), "--threads", str(args.threads), "--device",
+def start_server(args, max_batch: int, window_ms: float, source: str | None = None) -> tuple[subprocess.Popen, str]:
+    """This script in ``--serve`` mode, in its own process (from ``source``/src when given: an older checkout,
+    served without the batching options it may not have); returns it and its URL once it listens."""
+    cmd = [sys.executable, __file__, "--serve", args.config, "--threads", str(args.threads), "--device",
            args.device, "--max-batch", str(max_batch), "--batch-window-ms", str(window_ms)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    env = dict(os.environ)
+    if source is not None:
+        cmd.append("--no-batching-options")
+        env["PYTHONPATH"] = str(Path(source).resolve() / "src")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
     deadline = time.monotonic() + 300
     for line in proc.stdout:
         match = re.search(r"listening on (ws://\S+)", line)
@@ -137,21 +149,28 @@ def start_server(checkpoint: Path, args, max_batch: int, window_ms: float) -> tu
     raise RuntimeError("server did not start")
 
 
-def serve(checkpoint: str, threads: int, device: str, max_batch: int, window_ms: float) -> None:
-    """``--serve``: what ``act3d serve`` does, with the batching options (workspace check on, port 0)."""
+def serve(config: str, threads: int, device: str, max_batch: int, window_ms: float, batching_options: bool) -> None:
+    """``--serve``: what ``act3d serve`` does for an untrained ``config`` model, with the batching options
+    (workspace check on, port 0). Only this process's ``act3d`` is used (it may be an older checkout's)."""
     import logging
 
     import torch
 
+    from act3d.model import Act3D
     from act3d.policy import Act3DPolicy
     from act3d.robot.serve import PolicyServer, model_workspace
+    from act3d.train.config import load_train_config
 
     logging.basicConfig(level=logging.WARNING)
     if threads:
         torch.set_num_threads(threads)
-    policy = Act3DPolicy.from_checkpoint(checkpoint, device=device)
-    server = PolicyServer(policy, port=0, workspace=model_workspace(policy), max_batch=max_batch,
-                          batch_window_s=window_ms / 1000).start()
+    train = load_train_config(config)
+    model_cfg = train.model
+    model_cfg.backbone_pretrained = False
+    model_cfg.extra = {"cameras": list(train.data.cameras), "image_size": list(train.data.image_size)}
+    policy = Act3DPolicy(Act3D(model_cfg).eval().to(device), device=device)
+    batching = {"max_batch": max_batch, "batch_window_s": window_ms / 1000} if batching_options else {}
+    server = PolicyServer(policy, port=0, workspace=model_workspace(policy), **batching).start()
     print(f"listening on {server.url}", flush=True)
     try:
         server.serve_forever()
@@ -160,8 +179,6 @@ def serve(checkpoint: str, threads: int, device: str, max_batch: int, window_ms:
 
 
 def main() -> None:
-    from act3d.robot.serve import DEFAULT_BATCH_WINDOW_S, DEFAULT_MAX_BATCH
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", nargs="*", default=list(SIZES),
                         help="camera resolutions WxH for the one-client sweep (none: skip it)")
@@ -174,56 +191,57 @@ def main() -> None:
     parser.add_argument("--config", default="cpu-quickstart", help="training config whose model is served")
     parser.add_argument("--threads", type=int, default=0, help="server torch threads (0 = torch's default)")
     parser.add_argument("--device", default="cpu", help="server torch device, e.g. cpu or cuda")
-    parser.add_argument("--max-batch", type=int, default=DEFAULT_MAX_BATCH, help="'after' server's max_batch")
-    parser.add_argument("--batch-window-ms", type=float, default=1000 * DEFAULT_BATCH_WINDOW_S,
-                        help="'after' server's batch window")
-    parser.add_argument("--serve", metavar="CHECKPOINT", help=argparse.SUPPRESS)  # a server process of this run
+    parser.add_argument("--max-batch", type=int, help="'after' server's max_batch (default: the server's)")
+    parser.add_argument("--batch-window-ms", type=float, help="'after' server's batch window (default: the server's)")
+    parser.add_argument("--before-source", metavar="DIR",
+                        help="the 'before' server from this checkout of the project (its src/), not max_batch=1")
+    parser.add_argument("--serve", metavar="CONFIG", help=argparse.SUPPRESS)  # a server process of this run
+    parser.add_argument("--no-batching-options", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.serve:
-        return serve(args.serve, args.threads, args.device, args.max_batch, args.batch_window_ms)
+        return serve(args.serve, args.threads, args.device, args.max_batch, args.batch_window_ms,
+                     not args.no_batching_options)
+    if args.before_source and not (Path(args.before_source) / "src" / "act3d").is_dir():
+        parser.error(f"--before-source {args.before_source}: no src/act3d there")
+    from act3d.robot.serve import DEFAULT_BATCH_WINDOW_S, DEFAULT_MAX_BATCH
 
-    from act3d.model import Act3D
+    args.max_batch = DEFAULT_MAX_BATCH if args.max_batch is None else args.max_batch
+    args.batch_window_ms = 1000 * DEFAULT_BATCH_WINDOW_S if args.batch_window_ms is None else args.batch_window_ms
+
     from act3d.robot import wire
-    from act3d.train.config import load_train_config
 
-    train = load_train_config(args.config)
-    model_cfg = train.model
-    model_cfg.backbone_pretrained = False
-    model_cfg.extra = {"cameras": list(train.data.cameras), "image_size": list(train.data.image_size)}
     sizes, concurrency = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        Act3D(model_cfg).save_pretrained(Path(tmp) / "ckpt")
-        servers = {"before": start_server(Path(tmp) / "ckpt", args, 1, 0.0),
-                   "after": start_server(Path(tmp) / "ckpt", args, args.max_batch, args.batch_window_ms)}
-        urls = {name: url for name, (_, url) in servers.items()}
-        try:
-            for size in args.sizes:
-                obs = synthetic_observation(size)
-                for unit in args.depth_units:
-                    request_bytes = len(wire.pack(wire.encode_observation(obs, unit)))
-                    row = {"size": size, "cameras": len(obs.cameras), "depth_unit": unit,
-                           "request_mb": round(request_bytes / 2**20, 2),
-                           **measure(urls["after"], obs, 1, args.requests, unit)}
-                    sizes.append(row)
-                    print(json.dumps(row), file=sys.stderr, flush=True)
-            obs = synthetic_observation(args.client_size)
-            for n in args.clients:
-                row = {"clients": n, "size": args.client_size}
-                for name in ("before", "after"):
-                    row[name] = measure(urls[name], obs, n, args.requests)
-                row["p50_ratio"] = round(row["before"]["p50_ms"] / row["after"]["p50_ms"], 2)
-                row["p95_ratio"] = round(row["before"]["p95_ms"] / row["after"]["p95_ms"], 2)
-                row["throughput_ratio"] = round(row["after"]["requests_per_s"] / row["before"]["requests_per_s"], 2)
-                concurrency.append(row)
+    servers = {"before": start_server(args, 1, 0.0, args.before_source),
+               "after": start_server(args, args.max_batch, args.batch_window_ms)}
+    urls = {name: url for name, (_, url) in servers.items()}
+    try:
+        for size in args.sizes:
+            obs = synthetic_observation(size)
+            for unit in args.depth_units:
+                request_bytes = len(wire.pack(wire.encode_observation(obs, unit)))
+                row = {"size": size, "cameras": len(obs.cameras), "depth_unit": unit,
+                       "request_mb": round(request_bytes / 2**20, 2),
+                       **measure(urls["after"], obs, 1, args.requests, unit)}
+                sizes.append(row)
                 print(json.dumps(row), file=sys.stderr, flush=True)
-        finally:
-            for proc, _ in servers.values():
-                proc.terminate()
-                proc.wait(timeout=60)
+        obs = synthetic_observation(args.client_size)
+        for n in args.clients:
+            row = {"clients": n, "size": args.client_size}
+            for name in ("before", "after"):
+                row[name] = measure(urls[name], obs, n, args.requests)
+            row["p50_ratio"] = round(row["before"]["p50_ms"] / row["after"]["p50_ms"], 2)
+            row["p95_ratio"] = round(row["before"]["p95_ms"] / row["after"]["p95_ms"], 2)
+            row["throughput_ratio"] = round(row["after"]["requests_per_s"] / row["before"]["requests_per_s"], 2)
+            concurrency.append(row)
+            print(json.dumps(row), file=sys.stderr, flush=True)
+    finally:
+        for proc, _ in servers.values():
+            proc.terminate()
+            proc.wait(timeout=60)
     print(json.dumps({"config": args.config, "device": args.device, "threads": args.threads,
                       "cpu_count": os.cpu_count(),
                       "load_average_1min": round(os.getloadavg()[0], 2),
-                      "before": {"max_batch": 1},
+                      "before": ({"source": args.before_source} if args.before_source else {"max_batch": 1}),
                       "after": {"max_batch": args.max_batch, "batch_window_ms": args.batch_window_ms},
                       "requests_per_client": args.requests, "sizes": sizes, "concurrency": concurrency}, indent=2))
 
