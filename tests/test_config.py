@@ -124,7 +124,10 @@ def test_saved_configs_load_back_equal(tmp_path):
 def test_shipped_model_configs_still_load(name):
     path = Path(__file__).resolve().parents[1] / "pretrained" / name / "config.json"
     config = Act3DConfig.load(path)
-    assert config.to_dict() == json.loads(path.read_text())  # every saved field read back unchanged
+    saved, loaded = json.loads(path.read_text()), config.to_dict()
+    assert {k: loaded[k] for k in saved} == saved  # every saved field read back unchanged
+    defaults = Act3DConfig().to_dict()
+    assert {k: loaded[k] for k in loaded if k not in saved} == {k: defaults[k] for k in loaded if k not in saved}
     assert isinstance(config.workspace_lower, tuple) and config.extra["image_size"] == [128, 128]
 
 
