@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import threading
 
 from act3d.robot.sensors import WorkspaceCheck
 from act3d.robot.wire import DEFAULT_HOST, DEFAULT_MAX_SIZE, DEFAULT_PORT, TOKEN_ENV
@@ -12,7 +13,21 @@ from act3d.robot.wire import DEFAULT_HOST, DEFAULT_MAX_SIZE, DEFAULT_PORT, TOKEN
 log = logging.getLogger("act3d.serve")
 
 
+STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def _run(args) -> int:
+    # Every thread started while serving (torch's, the server's) inherits these signals blocked, and the main
+    # thread takes them with sigwait: a stop signal the kernel would hand to another thread can no longer
+    # leave the main thread asleep in the server's select().
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        return _serve(args)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _serve(args) -> int:
     import torch
 
     from act3d.policy import Act3DPolicy
@@ -33,15 +48,15 @@ def _run(args) -> int:
     if token is None and args.host not in ("127.0.0.1", "localhost", "::1"):
         log.warning("listening on %s without a token: anyone who can reach it can drive the robot (set %s)",
                     args.host, TOKEN_ENV)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM -> KeyboardInterrupt, as SIGINT
     print(f"act3d serve: listening on {server.url} (cameras {policy.cameras}, image size {policy.image_size}, "
           f"token {'required' if token else 'off'})", flush=True)
+    serving = threading.Thread(target=server.serve_forever, name="act3d-serve-accept")
+    serving.start()
     try:
-        server.serve_forever()
-    except KeyboardInterrupt:
-        pass
+        signal.sigwait(STOP_SIGNALS)  # SIGINT or SIGTERM
     finally:
         server.shutdown()
+        serving.join()
     print("act3d serve: stopped", flush=True)
     return 0
 
