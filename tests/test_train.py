@@ -19,7 +19,7 @@ from act3d.train.data import prepare_data
 from act3d.train.loop import extend_run, resume_config, train
 from act3d.train.optim import learning_rate
 from act3d.train.sampling import StepBatches, sampling_groups
-from act3d.train.validation import evaluate
+from act3d.train.validation import evaluate, task_names
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +53,7 @@ def test_end_to_end_train_checkpoint_resume_evaluate(tmp_path, demos):
         per_keypose = [first.val_metrics[f"lift_box/keypose{k}/{name}"] for k in range(5)]
         assert np.mean(per_keypose) == pytest.approx(first.val_metrics[overall], rel=1e-4, abs=1e-6)
     assert not any(k.startswith("lift_box/keypose5/") for k in first.val_metrics)
+    assert task_names(first.val_metrics) == ["lift_box"]  # per-keypose groups are not tasks
     # continue to 6 steps with --resume: only the step count may change
     config.optim.steps = 6
     second = train(config, resume=True)

@@ -61,6 +61,10 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
     return metrics
 
 
+def task_names(metrics: dict[str, float]) -> list[str]:
+    """The tasks that :func:`evaluate`'s per-task metrics name, sorted (not its per-keypose groups)."""
+    return sorted(k.split("/")[0] for k in metrics if k.count("/") == 1 and k.endswith("/position_error"))
+
 
 def error_floats(output, targets: Targets) -> dict[str, float]:
     """:func:`prediction_errors` as floats, the rotation error in degrees."""
@@ -77,8 +81,7 @@ def validate_and_log(model, data: TrainData, cache, config: TrainConfig, d: Dist
     metrics = evaluate(model, data.val, data.val_indices, config.optim.batch_size, d.device, bf16, config.seed, cache)
     for k, v in metrics.items():
         writer.add_scalar(f"val/{k}", v, step)
-    tasks = sorted(k.split("/")[0] for k in metrics if k.endswith("/position_within_2cm"))
-    by_task = ", ".join(f"{t} {metrics[f'{t}/position_within_2cm'] * 100:.0f}%" for t in tasks)
+    by_task = ", ".join(f"{t} {metrics[f'{t}/position_within_2cm'] * 100:.0f}%" for t in task_names(metrics))
     tqdm.write(f"step {step} validation: position error {metrics['position_error'] * 100:.2f} cm "
                f"(within 2 cm: {metrics['position_within_2cm'] * 100:.0f}%; {by_task}; "
                f"within 5 mm: {metrics['position_within_5mm'] * 100:.0f}%), "

@@ -18,7 +18,7 @@ from act3d.data.dataset import KeyposeDataset
 from act3d.errors import ConfigError
 from act3d.policy import Act3DPolicy
 from act3d.train.checkpoint import resolve_pretrained_model
-from act3d.train.validation import evaluate
+from act3d.train.validation import evaluate, task_names
 
 SCORES_FILE = "scores.json"
 
@@ -53,10 +53,9 @@ def score_table(scores: dict) -> str:
                  cell(prefix + "position_within_5mm", 100, 0), cell(prefix + "rotation_error_deg", 1, 1)]
         return f"| {name} | {' | '.join(cells)} |"
 
-    tasks = sorted(k.split("/")[0] for k in m if k.count("/") == 1 and k.endswith("/position_error"))
     lines = ["| task / keypose | position error (cm) | within 2 cm (%) | within 5 mm (%) | rotation error (deg) |",
              "|---|---|---|---|---|", row("", "all")]
-    for task in tasks:
+    for task in task_names(m):
         lines.append(row(f"{task}/", task))
         keyposes = sorted(int(k.split("/")[1].removeprefix("keypose")) for k in m
                           if k.startswith(f"{task}/keypose") and k.endswith("/position_error"))
