@@ -24,13 +24,14 @@ def test_registry_covers_the_benchmark():
 
 
 def test_colour_tasks_name_one_variation_per_colour():
-    from act3d.sim.tasks.base import COLOR_NAMES, ColourTask
+    from act3d.sim.tasks.base import ColourTask
 
     colour_tasks = [t for t in TASKS.values() if issubclass(t, ColourTask)]
     assert len(colour_tasks) >= 4
     for task in colour_tasks:
-        assert task.variations == tuple(f"{c} {task.colour_of}" for c in COLOR_NAMES)
-        assert COLOR_NAMES[2] in task.example_instruction(2)
+        assert len(set(task.palette)) == len(task.palette) >= 4
+        assert task.variations == tuple(f"{c} {task.colour_of}" for c in task.palette)
+        assert task.palette[2] in task.example_instruction(2)
     with pytest.raises(TypeError, match="colour_of"):
         type("Unnamed", (ColourTask,), {"name": "unnamed"})
 

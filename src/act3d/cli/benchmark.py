@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from act3d.cli.sim import RAY_HELP
+from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
 
 
 def _run(args) -> int:
@@ -25,7 +26,7 @@ def _run(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("benchmark", help="demos -> train -> evaluate -> report, repeatable (reuses demos, "
                                                 "resumes training)")
-    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (default)")
+    p.add_argument("--tasks", default=DEFAULT_TASKS, help=TASKS_HELP)
     p.add_argument("--demos", type=int, default=100, help="expert demos per task (default 100)")
     p.add_argument("--out", default="outputs/benchmark", help="output folder (default outputs/benchmark)")
     p.add_argument("--config", default="cpu-quickstart", help="named training config or file (default cpu-quickstart)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from act3d.cli.sim import RAY_HELP
+from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
 
 
 def _run(args) -> int:
@@ -27,7 +28,7 @@ def _run(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser("eval", help="evaluate a checkpoint in the simulation benchmark")
     p.add_argument("checkpoint", help="pretrained_model folder, checkpoints/<step> folder, or training output folder")
-    p.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (see `act3d sim list`)")
+    p.add_argument("--tasks", default=DEFAULT_TASKS, help=TASKS_HELP)
     p.add_argument("--episodes", type=int, default=25, help="episodes per task per run")
     p.add_argument("--runs", type=int, default=1, help="repeated runs (mean and std are reported)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds are disjoint from training)")

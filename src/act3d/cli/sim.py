@@ -6,6 +6,7 @@ import importlib
 import json
 
 from act3d.errors import ConfigError
+from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
 
 RAY_HELP = ("episodes as Ray tasks on a cluster: 'auto' (the running one), 'local' (a new one on this machine), "
             "HOST:PORT or ray://HOST:10001; default: --workers local processes (docs/scale.md)")
@@ -20,12 +21,30 @@ def _env_config(args):
 
 
 def _list(args) -> int:
+    from act3d.sim.suites import PERACT18_VARIATIONS, SUITES, missing_tasks
     from act3d.sim.tasks import TASKS
 
-    for name, task in TASKS.items():
-        print(f"{name}  ({len(task.variations)} variations)")
-        print(f"  variations: {', '.join(task.variations)}")
+    if args.suite is not None and args.suite not in SUITES:
+        raise ConfigError(f"--suite: unknown suite {args.suite!r}; suites: {', '.join(SUITES)}")
+    names = list(TASKS) if args.suite is None else list(SUITES[args.suite])
+    missing = missing_tasks(args.suite) if args.suite else []
+    for name in names:
+        if name not in TASKS:
+            print(f"{name}  (not built yet)")
+            continue
+        if name in missing:
+            print(f"{name}  (not built yet: this project's {name} has {len(TASKS[name].variations)} variations, "
+                  f"not {args.suite}'s {PERACT18_VARIATIONS[name]})")
+        task = TASKS[name]
+        suites = [s for s, members in SUITES.items() if name in members]
+        print(f"{name}  ({len(task.variations)} variations; suites: {', '.join(suites) or '-'})")
+        print(f"  variations: {', '.join(dict.fromkeys(task.variations))}")
         print(f"  example:    {task.example_instruction(0)!r}")
+    for suite, members in SUITES.items():
+        if args.suite in (None, suite):
+            missing = missing_tasks(suite)
+            print(f"suite {suite}: {len(members) - len(missing)} of {len(members)} tasks built"
+                  + (f"; not built yet: {', '.join(missing)}" if missing else ""))
     return 0
 
 
@@ -81,11 +100,12 @@ def register(subparsers) -> None:
     sub = p.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
     p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
 
-    ls = sub.add_parser("list", help="print every task, its variations and an example instruction")
+    ls = sub.add_parser("list", help="print every task (or a suite's), its variations and an example instruction")
+    ls.add_argument("--suite", default=None, help="only this suite's tasks (act3d8, peract18)")
     ls.set_defaults(func=_list)
 
     def common(q, episodes_help):
-        q.add_argument("--tasks", default="all", help="comma-separated task names, or 'all' (default)")
+        q.add_argument("--tasks", default=DEFAULT_TASKS, help=TASKS_HELP)
         q.add_argument("--episodes", type=int, default=10, help=episodes_help)
         q.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
         q.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")

@@ -76,6 +76,17 @@ RULES: dict[str, TaskRules] = {
     "open_drawer": TaskRules(("drawer0", "drawer1", "drawer2"), 0.015),
     # 6-8 mm of clearance around the peg
     "put_nut_on_peg": TaskRules(("nut0", "nut1", "peg0", "peg1"), 0.006),
+    # peract18 tasks
+    "slide_block_to_color_target": TaskRules(("block", "target0", "target1", "target2", "target3"), 0.02),
+    "meat_off_grill": TaskRules(("chicken", "steak", "grill"), 0.015),
+    # the fingers close across a 1.6 cm bar; the turn is a rotation
+    "turn_tap": TaskRules(("tap_left", "tap_right"), 0.01),
+    # a round lid with 4 mm of clearance over the neck: any yaw
+    "close_jar": TaskRules(("lid", "jar0", "jar1"), 0.006, 0.0),
+    "push_buttons": TaskRules(("button0", "button1", "button2"), 0.015, 0.0),
+    # a square ring: a quarter turn leaves it the same
+    "insert_onto_square_peg": TaskRules(("ring", "spoke0", "spoke1", "spoke2"), 0.01, np.pi / 2),
+    "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
 }
 
 

@@ -3,20 +3,29 @@
 from __future__ import annotations
 
 from act3d.sim.tasks.base import Task
+from act3d.sim.tasks.close_jar import CloseJar
+from act3d.sim.tasks.insert_onto_square_peg import InsertOntoSquarePeg
+from act3d.sim.tasks.meat_off_grill import MeatOffGrill
 from act3d.sim.tasks.open_drawer import OpenDrawer
 from act3d.sim.tasks.pick_and_lift import PickAndLift
 from act3d.sim.tasks.push_button import PushButton
+from act3d.sim.tasks.push_buttons import PushButtons
 from act3d.sim.tasks.put_block_in_container import PutBlockInContainer
 from act3d.sim.tasks.put_nut_on_peg import PutNutOnPeg
+from act3d.sim.tasks.reach_and_drag import ReachAndDrag
 from act3d.sim.tasks.reach_target import ReachTarget
+from act3d.sim.tasks.slide_block_to_color_target import SlideBlockToColorTarget
 from act3d.sim.tasks.slide_block_to_target import SlideBlockToTarget
 from act3d.sim.tasks.stack_blocks import StackBlocks
+from act3d.sim.tasks.turn_tap import TurnTap
 
 TASKS: dict[str, type[Task]] = {
     t.name: t
     for t in (
         ReachTarget, PushButton, PickAndLift, SlideBlockToTarget, PutBlockInContainer, StackBlocks, OpenDrawer,
         PutNutOnPeg,
+        # RLBench tasks of the peract18 suite (act3d.sim.suites)
+        SlideBlockToColorTarget, MeatOffGrill, TurnTap, CloseJar, PushButtons, InsertOntoSquarePeg, ReachAndDrag,
     )
 }
 

@@ -24,6 +24,27 @@ COLORS: dict[str, tuple[float, float, float, float]] = {
 }
 COLOR_NAMES = tuple(COLORS)
 
+#: RLBench's 20-colour palette (name -> RGB, from RLBench's ``rlbench/const.py``), in its order: the
+#: colour variations of the ``peract18`` tasks index it.
+PALETTE20: dict[str, tuple[float, float, float]] = {
+    "red": (1.0, 0.0, 0.0), "maroon": (0.5, 0.0, 0.0), "lime": (0.0, 1.0, 0.0), "green": (0.0, 0.5, 0.0),
+    "blue": (0.0, 0.0, 1.0), "navy": (0.0, 0.0, 0.5), "yellow": (1.0, 1.0, 0.0), "cyan": (0.0, 1.0, 1.0),
+    "magenta": (1.0, 0.0, 1.0), "silver": (0.75, 0.75, 0.75), "gray": (0.5, 0.5, 0.5), "orange": (1.0, 0.5, 0.0),
+    "olive": (0.5, 0.5, 0.0), "purple": (0.5, 0.0, 0.5), "teal": (0.0, 0.5, 0.5), "azure": (0.0, 0.5, 1.0),
+    "violet": (0.5, 0.0, 1.0), "rose": (1.0, 0.0, 0.5), "black": (0.0, 0.0, 0.0), "white": (1.0, 1.0, 1.0),
+}
+PALETTE20_NAMES = tuple(PALETTE20)
+
+
+def palette_rgba(name: str) -> tuple[float, float, float, float]:
+    """RGBA of a :data:`PALETTE20` colour (opaque)."""
+    return (*PALETTE20[name], 1.0)
+
+
+def distractor_colours(rng: np.random.Generator, named: str, n: int, palette=PALETTE20_NAMES) -> list[str]:
+    """``n`` distinct colours of ``palette`` other than ``named``, drawn with ``rng``."""
+    return [str(c) for c in rng.choice([c for c in palette if c != named], n, replace=False)]
+
 #: Region of the table the robot reaches comfortably (x, y ranges, metres).
 WORKSPACE = ((0.40, 0.68), (-0.25, 0.25))
 
@@ -75,8 +96,7 @@ def sample_positions(
 
 def named_and_distractor_colors(rng: np.random.Generator, variation: int, n: int) -> list[str]:
     """The variation's colour first, then ``n - 1`` other distinct colours drawn with ``rng``."""
-    others = [c for c in COLOR_NAMES if c != COLOR_NAMES[variation]]
-    return [COLOR_NAMES[variation]] + list(rng.choice(others, n - 1, replace=False))
+    return [COLOR_NAMES[variation]] + distractor_colours(rng, COLOR_NAMES[variation], n - 1, COLOR_NAMES)
 
 
 def box_body(name: str, half: float | tuple, rgba=(0.5, 0.5, 0.5, 1), free: bool = True, mass: float = 0.05,
@@ -176,16 +196,18 @@ class Task:
 
 class ColourTask(Task):
     """A task whose variation is the colour of the object it names: ``variations`` are
-    ``"<colour> <colour_of>"`` for every colour of :data:`COLORS`; the template argument is ``color``."""
+    ``"<colour> <colour_of>"`` for every colour of ``palette`` (:data:`COLOR_NAMES` by default,
+    :data:`PALETTE20_NAMES` for the RLBench tasks); the template argument is ``color``."""
 
     colour_of: ClassVar[str] = ""
+    palette: ClassVar[tuple[str, ...]] = COLOR_NAMES
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         if not cls.colour_of:
             raise TypeError(f"{cls.__name__}: set colour_of (the object the colour names)")
-        cls.variations = tuple(f"{c} {cls.colour_of}" for c in COLOR_NAMES)
+        cls.variations = tuple(f"{c} {cls.colour_of}" for c in cls.palette)
 
     @classmethod
     def variation_args(cls, variation: int) -> dict:
-        return {"color": COLOR_NAMES[variation]}
+        return {"color": cls.palette[variation]}

@@ -36,25 +36,28 @@ def _box(name, pos, size, yaw=0.0):
     )
 
 
-def nut_xml(name: str, round_: bool) -> str:
-    half_side = (OUTER - HOLE) / 2
+def nut_xml(name: str, round_: bool, handle: bool = True, outer: float = OUTER, hole: float = HOLE) -> str:
+    """A free body ``name``: a square nut (or an 8-sided ring) of outer half width ``outer``, hole half
+    width ``hole`` and half thickness :data:`T` (metres), with a handle along +x unless ``handle=False``."""
+    half_side = (outer - hole) / 2
     if round_:
         n = 8
-        tangent = OUTER * np.tan(np.pi / n)
+        tangent = outer * np.tan(np.pi / n)
         geoms = [
-            _box(f"{name}_g{k}", ((HOLE + half_side) * np.cos(a), (HOLE + half_side) * np.sin(a), 0),
+            _box(f"{name}_g{k}", ((hole + half_side) * np.cos(a), (hole + half_side) * np.sin(a), 0),
                  (half_side, tangent, T), a)
             for k, a in enumerate(np.arange(n) * 2 * np.pi / n)
         ]
     else:
-        mid = HOLE + half_side
+        mid = hole + half_side
         geoms = [
-            _box(f"{name}_g0", (mid, 0, 0), (half_side, OUTER, T)),
-            _box(f"{name}_g1", (-mid, 0, 0), (half_side, OUTER, T)),
-            _box(f"{name}_g2", (0, mid, 0), (HOLE, half_side, T)),
-            _box(f"{name}_g3", (0, -mid, 0), (HOLE, half_side, T)),
+            _box(f"{name}_g0", (mid, 0, 0), (half_side, outer, T)),
+            _box(f"{name}_g1", (-mid, 0, 0), (half_side, outer, T)),
+            _box(f"{name}_g2", (0, mid, 0), (hole, half_side, T)),
+            _box(f"{name}_g3", (0, -mid, 0), (hole, half_side, T)),
         ]
-    geoms.append(_box(f"{name}_handle", (OUTER + HANDLE, 0, 0), (HANDLE, 0.008, T)))
+    if handle:
+        geoms.append(_box(f"{name}_handle", (outer + HANDLE, 0, 0), (HANDLE, 0.008, T)))
     return f'<body name="{name}" pos="0 0 -1"><freejoint/>{"".join(geoms)}</body>'
 
 

@@ -28,13 +28,15 @@ class SlideBlockToTarget(ColourTask):
         "slide the block onto the {color} area",
     )
     colour_of = "target"
+    #: target squares in the scene; ``target0`` is always the named one
+    n_targets = N_TARGETS
 
     @classmethod
     def objects_xml(cls) -> str:
         targets = "".join(
             f'<body name="target{i}" pos="0 0 -1"><geom name="target{i}_geom" type="box" size="0.04 0.04 0.001" '
             f'contype="0" conaffinity="0" rgba="1 0 0 1"/></body>'
-            for i in range(N_TARGETS)
+            for i in range(cls.n_targets)
         )
         return box_body("block", HALF, rgba=(0.7, 0.7, 0.7, 1), mass=0.1) + targets
 
