@@ -62,12 +62,15 @@ def top_down_quat(yaw: float) -> np.ndarray:
     return matrix_to_quat(rot_z(yaw) @ _DOWN)
 
 
+def fold_angle(angle: float, period: float) -> float:
+    """``angle`` (radians) moved by whole periods into [-period/2, period/2)."""
+    return float((angle + period / 2) % period - period / 2)
+
+
 def grasp_yaw(object_yaw: float, symmetry: float = np.pi / 2) -> float:
     """Gripper yaw closing across an object whose x axis is at ``object_yaw``, folded by the
     object's rotational ``symmetry`` (and the gripper's own pi) into the range nearest zero."""
-    period = min(symmetry, np.pi)
-    yaw = object_yaw - np.pi / 2
-    return float((yaw + period / 2) % period - period / 2)
+    return fold_angle(object_yaw - np.pi / 2, min(symmetry, np.pi))
 
 
 def yaw_of(quat_xyzw: np.ndarray) -> float:

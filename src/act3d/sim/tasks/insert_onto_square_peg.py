@@ -13,6 +13,7 @@ from act3d.sim.tasks.base import (
     WORKSPACE,
     ColourTask,
     distractor_colours,
+    fold_angle,
     keypose,
     palette_rgba,
     rot_z,
@@ -29,11 +30,6 @@ BASE = (0.04, 0.16, 0.008)  # half sizes of the spokes' base
 PEG_H = 0.0175  # half height of a spoke: its top stays below the hand when the ring is down
 OUTER, HOLE = 0.045, 0.03  # the ring's outer and hole half widths: the inner finger fits beside the spoke
 WALL_MID = (OUTER + HOLE) / 2  # ring centre to the middle of one of its sides
-
-
-def _fold(angle: float, period: float) -> float:
-    """``angle`` moved by whole periods into [-period/2, period/2)."""
-    return float((angle + period / 2) % period - period / 2)
 
 
 class InsertOntoSquarePeg(ColourTask):
@@ -80,12 +76,12 @@ class InsertOntoSquarePeg(ColourTask):
         # grasp the side whose outward direction is nearest +-y: the fingers then close across it at a
         # gripper yaw within 45 degrees of zero
         side = ring_yaw + np.pi / 2 * int(np.argmax([abs(np.sin(ring_yaw + np.pi / 2 * k)) for k in range(4)]))
-        g = _fold(side - np.pi / 2, np.pi)
+        g = fold_angle(side - np.pi / 2, np.pi)
         grasp = np.r_[ring[:2] + WALL_MID * np.array([np.cos(side), np.sin(side)]), TABLE_TOP_Z + 0.016]
         spoke, spoke_yaw = self._spoke(scene)
         # carried, the ring turns with the gripper: a turn by d lines its hole up with the spoke when
         # ring_yaw + d = spoke_yaw (mod 90 degrees); take the smallest such turn
-        d = _fold(spoke_yaw - ring_yaw, np.pi / 2)
+        d = fold_angle(spoke_yaw - ring_yaw, np.pi / 2)
         offset = (rot_z(d) @ (grasp - ring))[:2]
         # lowered to 6 mm above its grasp height over the base: the fingertips stay clear of the base
         over = np.r_[spoke[:2] + offset, grasp[2] + 2 * BASE[2] + 0.006]

@@ -12,6 +12,7 @@ from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
     ColourTask,
     box_body,
+    fold_angle,
     keypose,
     palette_rgba,
     top_down_quat,
@@ -25,10 +26,6 @@ GRASP_IN = 0.03  # grasp this far in from the stick's end
 CONTACT = 0.14  # along the stick from the grasp to where it touches the cube
 GAP = 0.01  # between cube and stick when the stick is lowered behind it
 TARGET = 0.04  # half size of the target square
-
-
-def _wrap(angle: float) -> float:
-    return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
 class ReachAndDrag(ColourTask):
@@ -68,7 +65,7 @@ class ReachAndDrag(ColourTask):
         s = 1.0 if u[0] >= 0 else -1.0  # grasp the end nearer the robot (smaller x)
         grasp = np.r_[(c - s * (STICK[0] - GRASP_IN) * u)[:2], TABLE_TOP_Z + 2 * STICK[2] - 0.004]
         along = s * u  # from the grasp to the stick's far end
-        g0 = float((stick_yaw + np.pi / 2) % np.pi - np.pi / 2)  # fingers close across the stick
+        g0 = fold_angle(stick_yaw, np.pi)  # fingers close across the stick
         cube = scene.body_pose("cube")[0]
         target = scene.body_pose("target")[0]
         away = (cube - target)[:2] / np.linalg.norm((cube - target)[:2])
@@ -77,7 +74,7 @@ class ReachAndDrag(ColourTask):
         options = []
         for sign in (1.0, -1.0):
             a = sign * np.array([-away[1], away[0]])
-            turn = _wrap(np.arctan2(a[1], a[0]) - np.arctan2(along[1], along[0]))
+            turn = fold_angle(np.arctan2(a[1], a[0]) - np.arctan2(along[1], along[0]), 2 * np.pi)
             options.append((abs(g0 + turn), g0 + turn, a))
         _, yaw, a = min(options, key=lambda o: o[0])
         start = np.r_[behind - CONTACT * a, grasp[2] + 0.004]  # the stick just clear of the table
