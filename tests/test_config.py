@@ -32,6 +32,20 @@ def test_named_configs_load_and_validate(name):
         assert config.data.feature_cache and not config.data.augment
 
 
+def test_cpu_benchmark_is_the_quickstart_config_with_the_benchmark_settings():
+    """``cpu-benchmark`` is the recipe of the README's whole-benchmark run: ``cpu-quickstart`` with a
+    per-process batch of 4 (``--procs 2``: global 8), 10,000 steps, the finer rotary scale and the
+    sharper last stage, nothing else."""
+    from dataclasses import asdict
+
+    named = asdict(load_train_config("cpu-benchmark"))
+    spelled = asdict(load_train_config("cpu-quickstart", [
+        "optim.batch_size=4", "optim.steps=10000", "model.position_scale=200",
+        "model.target_temperature=0.01,0.01,0.0025", "output_dir=outputs/cpu-benchmark"]))
+    assert named == spelled
+    assert named["model"]["target_temperature"] == (0.01, 0.01, 0.0025)
+
+
 def test_overrides_and_round_trip(tmp_path):
     config = load_train_config("paper-single-task", ["optim.lr=3e-4", "model.embedding_dim=120",
                                                      "data.paths=a.hdf5,b.hdf5", "data.keyposes_per_item=null",
