@@ -11,6 +11,7 @@ from act3d.train.config import load_train_config
 
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 QUICKSTART_TASKS = ["reach_target", "push_button", "pick_and_lift"]
+# the names at training time: "stack_blocks" was then act3d8's task, now called stack_blocks_on_block
 BENCHMARK_TASKS = ["open_drawer", "pick_and_lift", "push_button", "put_block_in_container", "put_nut_on_peg",
                    "reach_target", "slide_block_to_target", "stack_blocks"]
 # name -> (tasks it was trained on, tasks checked in simulation, episodes per task, successes required)

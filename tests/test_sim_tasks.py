@@ -77,7 +77,7 @@ def test_episode_is_reproducible_from_its_seed():
 
 
 def test_objects_are_placed_at_random_yaw_per_episode():
-    env = SimEnv("stack_blocks")
+    env = SimEnv("stack_blocks_on_block")
     quats = []
     for seed in range(3):
         env.reset(seed, cameras=False)
@@ -100,9 +100,9 @@ def test_camera_noise_moves_the_viewpoints_per_episode():
     assert np.allclose(env.observe().cameras["wrist"].extrinsics[:3, 3], env.scene.ee_pose()[0], atol=0.15)
 
 
-def test_stack_blocks_expert_moves_the_blocks_nearest_the_base_first():
+def test_stack_blocks_on_block_expert_moves_the_blocks_nearest_the_base_first():
     """The expert's pick order is one a policy can see: nearest the named base block first."""
-    env = SimEnv("stack_blocks")
+    env = SimEnv("stack_blocks_on_block")
     for seed in range(6):
         env.reset(seed, variation=1, cameras=False)  # stack of 3: two blocks moved
         base = env.scene.body_pose("block0")[0]

@@ -66,6 +66,13 @@ def _swap_fixed(scene, a: str, b: str) -> None:
     scene.forward()
 
 
+def _swap_free(scene, a: str, b: str) -> None:
+    (pa, qa), (pb, qb) = scene.body_pose(a), scene.body_pose(b)
+    scene.set_free_body(a, pb, qb)
+    scene.set_free_body(b, pa, qa)
+    scene.forward()
+
+
 def _wrong_plan(env: SimEnv):
     """The expert's keyposes for the wrong object of the episode (the scene is left as it was)."""
     task, scene = env.task, env.scene
@@ -78,6 +85,14 @@ def _wrong_plan(env: SimEnv):
         _swap_fixed(scene, "button0", "button2")
         plan = task.expert(scene)
         _swap_fixed(scene, "button0", "button2")
+        return plan
+    if env.task_name == "stack_blocks":  # the distractors' blocks stacked instead of the named colour's
+        swaps = [(f"block{i}", f"block{i + 4}") for i in range(4)]
+        for a, b in swaps:
+            _swap_free(scene, a, b)
+        plan = task.expert(scene)
+        for a, b in swaps:
+            _swap_free(scene, a, b)
         return plan
     if env.task_name == "reach_and_drag":  # the only target mirrored through the cube: dragged away from it
         b = scene.body_id("target")
@@ -126,8 +141,6 @@ def test_suites_name_known_tasks_and_incomplete_suites_are_refused():
     assert set(parse_tasks("all")) == set(TASKS)
     missing = missing_tasks("peract18")
     assert set(missing) >= {t for t in SUITES["peract18"] if t not in TASKS}
-    if len(TASKS["stack_blocks"].variations) != 60:  # ours, not yet RLBench's 60 colour x count variations
-        assert "stack_blocks" in missing
     assert "open_drawer" not in missing and missing_tasks("act3d8") == []
     if missing:
         with pytest.raises(ConfigError, match=f"--tasks: suite 'peract18' is not complete.*{missing[0]}"):

@@ -72,7 +72,7 @@ RULES: dict[str, TaskRules] = {
     "slide_block_to_target": TaskRules(("block", "target0", "target1"), 0.02),
     "put_block_in_container": TaskRules(("block0", "block1", "container0", "container1"), 0.02, np.pi / 2),
     # success needs 2 cm of alignment
-    "stack_blocks": TaskRules(("block0", "block1", "block2", "block3"), 0.01, np.pi / 2),
+    "stack_blocks_on_block": TaskRules(("block0", "block1", "block2", "block3"), 0.01, np.pi / 2),
     "open_drawer": TaskRules(("drawer0", "drawer1", "drawer2"), 0.015),
     # 6-8 mm of clearance around the peg
     "put_nut_on_peg": TaskRules(("nut0", "nut1", "peg0", "peg1"), 0.006),
@@ -87,6 +87,8 @@ RULES: dict[str, TaskRules] = {
     # a square ring: a quarter turn leaves it the same
     "insert_onto_square_peg": TaskRules(("ring", "spoke0", "spoke1", "spoke2"), 0.01, np.pi / 2),
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
+    # success needs 2 cm of alignment with the square
+    "stack_blocks": TaskRules(("square",) + tuple(f"block{i}" for i in range(8)), 0.01, np.pi / 2),
 }
 
 

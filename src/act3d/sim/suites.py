@@ -20,7 +20,7 @@ PERACT18_VARIATIONS: dict[str, int] = {
 SUITES: dict[str, tuple[str, ...]] = {
     "act3d8": (
         "open_drawer", "pick_and_lift", "push_button", "put_block_in_container", "put_nut_on_peg", "reach_target",
-        "slide_block_to_target", "stack_blocks",
+        "slide_block_to_target", "stack_blocks_on_block",
     ),
     "peract18": tuple(PERACT18_VARIATIONS),
 }
@@ -28,7 +28,7 @@ SUITES: dict[str, tuple[str, ...]] = {
 
 def missing_tasks(suite: str) -> list[str]:
     """The tasks of ``suite`` that are not built yet: not in the registry or, for ``peract18``, not
-    yet with RLBench's variations (this project's ``stack_blocks`` has 2 of RLBench's 60)."""
+    with RLBench's variation count."""
     from act3d.sim.tasks import TASKS
 
     counts = PERACT18_VARIATIONS if suite == "peract18" else {}

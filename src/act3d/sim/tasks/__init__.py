@@ -17,15 +17,17 @@ from act3d.sim.tasks.reach_target import ReachTarget
 from act3d.sim.tasks.slide_block_to_color_target import SlideBlockToColorTarget
 from act3d.sim.tasks.slide_block_to_target import SlideBlockToTarget
 from act3d.sim.tasks.stack_blocks import StackBlocks
+from act3d.sim.tasks.stack_blocks_on_block import StackBlocksOnBlock
 from act3d.sim.tasks.turn_tap import TurnTap
 
 TASKS: dict[str, type[Task]] = {
     t.name: t
     for t in (
-        ReachTarget, PushButton, PickAndLift, SlideBlockToTarget, PutBlockInContainer, StackBlocks, OpenDrawer,
+        ReachTarget, PushButton, PickAndLift, SlideBlockToTarget, PutBlockInContainer, StackBlocksOnBlock, OpenDrawer,
         PutNutOnPeg,
         # RLBench tasks of the peract18 suite (act3d.sim.suites)
         SlideBlockToColorTarget, MeatOffGrill, TurnTap, CloseJar, PushButtons, InsertOntoSquarePeg, ReachAndDrag,
+        StackBlocks,
     )
 }
 
