@@ -14,7 +14,7 @@ def _run(args) -> int:
     from act3d.sim.task_names import parse_tasks
     from act3d.workflows.benchmark import benchmark, format_duration
 
-    tasks = list(dict.fromkeys(parse_tasks(args.tasks)))  # each task once
+    tasks = parse_tasks(args.tasks)  # each task once, in the order given
     command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None
     result = benchmark(args.out, tasks, args.demos, args.config, args.set, args.episodes, args.runs, args.workers,
                        args.seed, args.max_keyposes, command=command, procs=args.procs, ray_address=args.ray)
