@@ -9,6 +9,7 @@ import pytest
 pytest.importorskip("mujoco")
 pytest.importorskip("robosuite")
 
+from act3d.geometry import quat_to_matrix  # noqa: E402
 from act3d.sim.env import SimEnv  # noqa: E402
 from act3d.sim.suites import SUITES  # noqa: E402
 from act3d.sim.tasks import TASKS  # noqa: E402
@@ -94,6 +95,7 @@ def _wrong_plan(env: SimEnv):
         "turn_tap": ("side", lambda s: "right" if s == "left" else "left"),
         "close_jar": ("jar", lambda j: 1 - j),
         "insert_onto_square_peg": ("spoke", lambda s: (s + 1) % 3),
+        "put_item_in_drawer": ("drawer", lambda d: (d + 1) % 3),  # open the next drawer up, put the block in it
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -113,6 +115,28 @@ def test_success_is_false_after_a_scripted_wrong_action(task, envs):
     for k in wrong:
         env.step(k)
     assert not env.success, task
+
+
+def test_put_item_in_drawer_succeeds_only_with_the_block_in_the_named_drawer(envs):
+    from act3d.sim.tasks.open_drawer import FLOOR_T, FLOOR_Z
+    from act3d.sim.tasks.put_item_in_drawer import DROP_X, ITEM_HALF, PULL
+
+    env = envs["put_item_in_drawer"]
+    env.reset(0, 1, cameras=False)  # the middle drawer
+    scene = env.scene
+    for i in range(3):
+        scene.data.joint(f"drawer{i}_joint").qpos[0] = PULL
+    scene.forward()
+    cabinet_quat = scene.body_pose("cabinet")[1]
+    R = quat_to_matrix(cabinet_quat)
+    for drawer, named in ((0, False), (2, False), (1, True)):
+        resting = scene.body_pose(f"drawer{drawer}")[0] + R @ [DROP_X, 0.0, FLOOR_Z + FLOOR_T + ITEM_HALF]
+        scene.set_free_body("item", resting, cabinet_quat)
+        scene.forward()
+        assert env.task.success(scene) is named, drawer
+    scene.set_free_body("item", resting + [0.0, 0.0, 0.1], cabinet_quat)  # above the named drawer, not in it
+    scene.forward()
+    assert not env.task.success(scene)
 
 
 def test_suites_name_known_tasks_and_incomplete_suites_are_refused():

@@ -87,6 +87,8 @@ RULES: dict[str, TaskRules] = {
     # a square ring: a quarter turn leaves it the same
     "insert_onto_square_peg": TaskRules(("ring", "spoke0", "spoke1", "spoke2"), 0.01, np.pi / 2),
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
+    # a 4 cm cube (a quarter turn leaves it the same); the handle grasp is open_drawer's
+    "put_item_in_drawer": TaskRules(("item", "drawer0", "drawer1", "drawer2"), 0.015, np.pi / 2),
 }
 
 
