@@ -89,6 +89,8 @@ RULES: dict[str, TaskRules] = {
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
     # success needs 2 cm of alignment with the square
     "stack_blocks": TaskRules(("square",) + tuple(f"block{i}" for i in range(8)), 0.01, np.pi / 2),
+    # a 4 cm cube (a quarter turn leaves it the same); the handle grasp is open_drawer's
+    "put_item_in_drawer": TaskRules(("item", "drawer0", "drawer1", "drawer2"), 0.015, np.pi / 2),
 }
 
 
