@@ -12,6 +12,7 @@ pytest.importorskip("robosuite")
 from act3d.sim.env import SimEnv  # noqa: E402
 from act3d.sim.suites import SUITES  # noqa: E402
 from act3d.sim.tasks import TASKS  # noqa: E402
+from act3d.sim.tasks.base import z_quat  # noqa: E402
 
 BUILT = [t for t in SUITES["peract18"] if t in TASKS]
 NEW = [t for t in BUILT if t not in SUITES["act3d8"]]
@@ -94,6 +95,7 @@ def _wrong_plan(env: SimEnv):
         "turn_tap": ("side", lambda s: "right" if s == "left" else "left"),
         "close_jar": ("jar", lambda j: 1 - j),
         "insert_onto_square_peg": ("spoke", lambda s: (s + 1) % 3),
+        "place_shape_in_shape_sorter": ("shape", lambda s: "star" if s == "cube" else "cube"),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -153,3 +155,33 @@ def test_sim_list_shows_a_suite_and_what_is_missing(capsys):
     assert "suite act3d8" not in out
     assert main(["sim", "list", "--suite", "peract19"]) == 2
     assert "--suite: unknown suite 'peract19'; suites: act3d8, peract18" in capsys.readouterr().err
+
+
+def _settle(env: SimEnv, steps: int = 20) -> None:
+    """Let the objects move under gravity for ``steps`` control steps, the arm held still."""
+    for _ in range(steps):
+        env.executor.controller.hold_step()
+
+
+def test_each_shape_falls_through_its_own_hole_and_not_through_the_round_one():
+    from act3d.sim.tasks.place_shape_in_shape_sorter import SHAPE_H, SHAPES, SORTER_H, TABLE_TOP_Z, _name
+
+    env = SimEnv("place_shape_in_shape_sorter")
+    for v, shape in enumerate(SHAPES):
+        env.reset(0, v, cameras=False)
+        hole, yaw = env.task._hole(env.scene)
+        env.scene.set_free_body(_name(shape), [*hole, TABLE_TOP_Z + SORTER_H + SHAPE_H + 0.005], z_quat(yaw))
+        env.scene.forward()
+        _settle(env)
+        assert env.task.success(env.scene), shape
+    # the cube (5.7 cm across its corners) over the cylinder's 4.8 cm hole stays on the plate
+    env.reset(0, 0, cameras=False)
+    env.task.shape = "cylinder"
+    hole, yaw = env.task._hole(env.scene)
+    env.task.shape = "cube"
+    env.scene.set_free_body("cube", [*hole, TABLE_TOP_Z + SORTER_H + SHAPE_H + 0.005], z_quat(yaw))
+    env.scene.forward()
+    _settle(env)
+    assert not env.task.success(env.scene)
+    assert env.scene.body_pose("cube")[0][2] > TABLE_TOP_Z + SORTER_H
+

@@ -87,6 +87,9 @@ RULES: dict[str, TaskRules] = {
     # a square ring: a quarter turn leaves it the same
     "insert_onto_square_peg": TaskRules(("ring", "spoke0", "spoke1", "spoke2"), 0.01, np.pi / 2),
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
+    # holes 4 mm wider than their shapes; the shapes' own symmetries differ, so the gripper's pi only
+    "place_shape_in_shape_sorter": TaskRules(("cube", "cylinder", "triangular_prism", "star", "moon", "sorter"),
+                                             0.008),
 }
 
 
