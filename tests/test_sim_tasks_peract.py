@@ -96,6 +96,7 @@ def _wrong_plan(env: SimEnv):
         "close_jar": ("jar", lambda j: 1 - j),
         "insert_onto_square_peg": ("spoke", lambda s: (s + 1) % 3),
         "place_shape_in_shape_sorter": ("shape", lambda s: "star" if s == "cube" else "cube"),
+        "light_bulb_in": ("bulb", lambda b: 1 - b),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -185,3 +186,23 @@ def test_each_shape_falls_through_its_own_hole_and_not_through_the_round_one():
     assert not env.task.success(env.scene)
     assert env.scene.body_pose("cube")[0][2] > TABLE_TOP_Z + SORTER_H
 
+
+def test_a_bulb_let_go_in_the_socket_stays_seated_and_only_the_named_one_counts():
+    from act3d.geometry import quat_to_matrix
+    from act3d.sim.tasks.light_bulb_in import SOCKET_FLOOR
+
+    env = SimEnv("light_bulb_in")
+    env.reset(0, 0, cameras=False)
+    lamp = env.scene.body_pose("lamp")[0]
+    named, other = env.task.bulb, 1 - env.task.bulb
+    env.scene.set_free_body(f"bulb{other}", lamp + [0, 0, SOCKET_FLOOR + 0.003], [0, 0, 0, 1])
+    env.scene.forward()
+    _settle(env)
+    assert not env.task.success(env.scene)  # a bulb is in the lamp, but not the named one
+    tilt = np.arccos(quat_to_matrix(env.scene.body_pose(f"bulb{other}")[1])[2, 2])
+    assert tilt < np.deg2rad(5), tilt
+    env.reset(0, 0, cameras=False)
+    env.scene.set_free_body(f"bulb{named}", lamp + [0, 0, SOCKET_FLOOR + 0.003], [0, 0, 0, 1])
+    env.scene.forward()
+    _settle(env)
+    assert env.task.success(env.scene)

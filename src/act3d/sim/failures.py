@@ -90,6 +90,8 @@ RULES: dict[str, TaskRules] = {
     # holes 4 mm wider than their shapes; the shapes' own symmetries differ, so the gripper's pi only
     "place_shape_in_shape_sorter": TaskRules(("cube", "cylinder", "triangular_prism", "star", "moon", "sorter"),
                                              0.008),
+    # a round bulb (any yaw at the grasp; the turn is a rotation) in a socket 2.5 mm wider than its base
+    "light_bulb_in": TaskRules(("bulb0", "bulb1", "holder0", "holder1", "lamp"), 0.006),
 }
 
 

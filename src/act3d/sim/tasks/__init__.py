@@ -5,6 +5,7 @@ from __future__ import annotations
 from act3d.sim.tasks.base import Task
 from act3d.sim.tasks.close_jar import CloseJar
 from act3d.sim.tasks.insert_onto_square_peg import InsertOntoSquarePeg
+from act3d.sim.tasks.light_bulb_in import LightBulbIn
 from act3d.sim.tasks.meat_off_grill import MeatOffGrill
 from act3d.sim.tasks.open_drawer import OpenDrawer
 from act3d.sim.tasks.pick_and_lift import PickAndLift
@@ -27,7 +28,7 @@ TASKS: dict[str, type[Task]] = {
         PutNutOnPeg,
         # RLBench tasks of the peract18 suite (act3d.sim.suites)
         SlideBlockToColorTarget, MeatOffGrill, TurnTap, CloseJar, PushButtons, InsertOntoSquarePeg, ReachAndDrag,
-        PlaceShapeInShapeSorter,
+        PlaceShapeInShapeSorter, LightBulbIn,
     )
 }
 
