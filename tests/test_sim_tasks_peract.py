@@ -13,6 +13,7 @@ from act3d.geometry import quat_to_matrix  # noqa: E402
 from act3d.sim.env import SimEnv  # noqa: E402
 from act3d.sim.suites import SUITES  # noqa: E402
 from act3d.sim.tasks import TASKS  # noqa: E402
+from act3d.sim.tasks.base import z_quat  # noqa: E402
 
 BUILT = [t for t in SUITES["peract18"] if t in TASKS]
 NEW = [t for t in BUILT if t not in SUITES["act3d8"]]
@@ -111,6 +112,8 @@ def _wrong_plan(env: SimEnv):
         "close_jar": ("jar", lambda j: 1 - j),
         "insert_onto_square_peg": ("spoke", lambda s: (s + 1) % 3),
         "put_item_in_drawer": ("drawer", lambda d: (d + 1) % 3),  # open the next drawer up, put the block in it
+        "place_shape_in_shape_sorter": ("shape", lambda s: "star" if s == "cube" else "cube"),
+        "light_bulb_in": ("bulb", lambda b: 1 - b),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -190,3 +193,53 @@ def test_sim_list_shows_a_suite_and_what_is_missing(capsys):
     assert "suite act3d8" not in out
     assert main(["sim", "list", "--suite", "peract19"]) == 2
     assert "--suite: unknown suite 'peract19'; suites: act3d8, peract18" in capsys.readouterr().err
+
+
+def _settle(env: SimEnv, steps: int = 20) -> None:
+    """Let the objects move under gravity for ``steps`` control steps, the arm held still."""
+    for _ in range(steps):
+        env.executor.controller.hold_step()
+
+
+def test_each_shape_falls_through_its_own_hole_and_not_through_the_round_one():
+    from act3d.sim.tasks.place_shape_in_shape_sorter import SHAPE_H, SHAPES, SORTER_H, TABLE_TOP_Z, _name
+
+    env = SimEnv("place_shape_in_shape_sorter")
+    for v, shape in enumerate(SHAPES):
+        env.reset(0, v, cameras=False)
+        hole, yaw = env.task._hole(env.scene)
+        env.scene.set_free_body(_name(shape), [*hole, TABLE_TOP_Z + SORTER_H + SHAPE_H + 0.005], z_quat(yaw))
+        env.scene.forward()
+        _settle(env)
+        assert env.task.success(env.scene), shape
+    # the cube (5.7 cm across its corners) over the cylinder's 4.8 cm hole stays on the plate
+    env.reset(0, 0, cameras=False)
+    env.task.shape = "cylinder"
+    hole, yaw = env.task._hole(env.scene)
+    env.task.shape = "cube"
+    env.scene.set_free_body("cube", [*hole, TABLE_TOP_Z + SORTER_H + SHAPE_H + 0.005], z_quat(yaw))
+    env.scene.forward()
+    _settle(env)
+    assert not env.task.success(env.scene)
+    assert env.scene.body_pose("cube")[0][2] > TABLE_TOP_Z + SORTER_H
+
+
+def test_a_bulb_let_go_in_the_socket_stays_seated_and_only_the_named_one_counts():
+    from act3d.geometry import quat_to_matrix
+    from act3d.sim.tasks.light_bulb_in import SOCKET_FLOOR
+
+    env = SimEnv("light_bulb_in")
+    env.reset(0, 0, cameras=False)
+    lamp = env.scene.body_pose("lamp")[0]
+    named, other = env.task.bulb, 1 - env.task.bulb
+    env.scene.set_free_body(f"bulb{other}", lamp + [0, 0, SOCKET_FLOOR + 0.003], [0, 0, 0, 1])
+    env.scene.forward()
+    _settle(env)
+    assert not env.task.success(env.scene)  # a bulb is in the lamp, but not the named one
+    tilt = np.arccos(quat_to_matrix(env.scene.body_pose(f"bulb{other}")[1])[2, 2])
+    assert tilt < np.deg2rad(5), tilt
+    env.reset(0, 0, cameras=False)
+    env.scene.set_free_body(f"bulb{named}", lamp + [0, 0, SOCKET_FLOOR + 0.003], [0, 0, 0, 1])
+    env.scene.forward()
+    _settle(env)
+    assert env.task.success(env.scene)

@@ -91,6 +91,11 @@ RULES: dict[str, TaskRules] = {
     "stack_blocks": TaskRules(("square",) + tuple(f"block{i}" for i in range(8)), 0.01, np.pi / 2),
     # a 4 cm cube (a quarter turn leaves it the same); the handle grasp is open_drawer's
     "put_item_in_drawer": TaskRules(("item", "drawer0", "drawer1", "drawer2"), 0.015, np.pi / 2),
+    # holes 4 mm wider than their shapes; the shapes' own symmetries differ, so the gripper's pi only
+    "place_shape_in_shape_sorter": TaskRules(("cube", "cylinder", "triangular_prism", "star", "moon", "sorter"),
+                                             0.008),
+    # a round bulb (any yaw at the grasp; the turn is a rotation) in a socket 2.5 mm wider than its base
+    "light_bulb_in": TaskRules(("bulb0", "bulb1", "holder0", "holder1", "lamp"), 0.006),
 }
 
 

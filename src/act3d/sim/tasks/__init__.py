@@ -5,9 +5,11 @@ from __future__ import annotations
 from act3d.sim.tasks.base import Task
 from act3d.sim.tasks.close_jar import CloseJar
 from act3d.sim.tasks.insert_onto_square_peg import InsertOntoSquarePeg
+from act3d.sim.tasks.light_bulb_in import LightBulbIn
 from act3d.sim.tasks.meat_off_grill import MeatOffGrill
 from act3d.sim.tasks.open_drawer import OpenDrawer
 from act3d.sim.tasks.pick_and_lift import PickAndLift
+from act3d.sim.tasks.place_shape_in_shape_sorter import PlaceShapeInShapeSorter
 from act3d.sim.tasks.push_button import PushButton
 from act3d.sim.tasks.push_buttons import PushButtons
 from act3d.sim.tasks.put_block_in_container import PutBlockInContainer
@@ -30,6 +32,7 @@ TASKS: dict[str, type[Task]] = {
         SlideBlockToColorTarget, MeatOffGrill, TurnTap, CloseJar, PushButtons, InsertOntoSquarePeg, ReachAndDrag,
         StackBlocks,
         PutItemInDrawer,
+        PlaceShapeInShapeSorter, LightBulbIn,
     )
 }
 
