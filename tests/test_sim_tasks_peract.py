@@ -94,6 +94,7 @@ def _wrong_plan(env: SimEnv):
         "turn_tap": ("side", lambda s: "right" if s == "left" else "left"),
         "close_jar": ("jar", lambda j: 1 - j),
         "insert_onto_square_peg": ("spoke", lambda s: (s + 1) % 3),
+        "sweep_to_dustpan_of_size": ("size", lambda s: "short" if s == "tall" else "tall"),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -153,3 +154,31 @@ def test_sim_list_shows_a_suite_and_what_is_missing(capsys):
     assert "suite act3d8" not in out
     assert main(["sim", "list", "--suite", "peract19"]) == 2
     assert "--suite: unknown suite 'peract19'; suites: act3d8, peract18" in capsys.readouterr().err
+
+
+def test_sweep_to_dustpan_of_size_needs_all_the_dirt_in_the_named_dustpan(envs):
+    """Success: every particle over the named dustpan's floor; one left on the ramp, or all of them
+    in the other dustpan, is not."""
+    from act3d.geometry import quat_to_matrix
+    from act3d.sim.tasks.sweep_to_dustpan_of_size import DEPTH, DIRT_HALF, LIP, N_DIRT, RAMP, SIZES
+
+    env = envs["sweep_to_dustpan_of_size"]
+    scene = env.scene
+
+    def put_dirt(size: str, ramp_too: bool = False) -> bool:
+        pan, quat = scene.body_pose(f"dustpan_{size}")
+        R = quat_to_matrix(quat)
+        for i in range(N_DIRT):
+            local = [RAMP + DEPTH / 2 + (i - 2) * 0.018, 0.0, LIP + DIRT_HALF]
+            if ramp_too and i == 0:
+                local[0] = RAMP / 2
+            scene.set_free_body(f"dirt{i}", pan + R @ local, quat)
+        scene.forward()
+        return env.task.success(scene)
+
+    for v, size in enumerate(SIZES):
+        env.reset(2, v, cameras=False)
+        assert not env.task.success(scene)
+        assert put_dirt(size), size
+        assert not put_dirt(size, ramp_too=True), size
+        assert not put_dirt(SIZES[1 - v]), size

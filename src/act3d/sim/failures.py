@@ -87,6 +87,8 @@ RULES: dict[str, TaskRules] = {
     # a square ring: a quarter turn leaves it the same
     "insert_onto_square_peg": TaskRules(("ring", "spoke0", "spoke1", "spoke2"), 0.01, np.pi / 2),
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
+    # the fingers close across a 1.6 cm handle; the dirt particles are alike, so only the dustpans are told apart
+    "sweep_to_dustpan_of_size": TaskRules(("broom", "dustpan_tall", "dustpan_short"), 0.015),
 }
 
 
