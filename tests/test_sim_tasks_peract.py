@@ -114,6 +114,7 @@ def _wrong_plan(env: SimEnv):
         "put_item_in_drawer": ("drawer", lambda d: (d + 1) % 3),  # open the next drawer up, put the block in it
         "place_shape_in_shape_sorter": ("shape", lambda s: "star" if s == "cube" else "cube"),
         "light_bulb_in": ("bulb", lambda b: 1 - b),
+        "sweep_to_dustpan_of_size": ("size", lambda s: "short" if s == "tall" else "tall"),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -243,3 +244,29 @@ def test_a_bulb_let_go_in_the_socket_stays_seated_and_only_the_named_one_counts(
     env.scene.forward()
     _settle(env)
     assert env.task.success(env.scene)
+def test_sweep_to_dustpan_of_size_needs_all_the_dirt_in_the_named_dustpan(envs):
+    """Success: every particle over the named dustpan's floor; one left on the ramp, or all of them
+    in the other dustpan, is not."""
+    from act3d.geometry import quat_to_matrix
+    from act3d.sim.tasks.sweep_to_dustpan_of_size import DEPTH, DIRT_HALF, LIP, N_DIRT, RAMP, SIZES
+
+    env = envs["sweep_to_dustpan_of_size"]
+    scene = env.scene
+
+    def put_dirt(size: str, ramp_too: bool = False) -> bool:
+        pan, quat = scene.body_pose(f"dustpan_{size}")
+        R = quat_to_matrix(quat)
+        for i in range(N_DIRT):
+            local = [RAMP + DEPTH / 2 + (i - 2) * 0.018, 0.0, LIP + DIRT_HALF]
+            if ramp_too and i == 0:
+                local[0] = RAMP / 2
+            scene.set_free_body(f"dirt{i}", pan + R @ local, quat)
+        scene.forward()
+        return env.task.success(scene)
+
+    for v, size in enumerate(SIZES):
+        env.reset(2, v, cameras=False)
+        assert not env.task.success(scene)
+        assert put_dirt(size), size
+        assert not put_dirt(size, ramp_too=True), size
+        assert not put_dirt(SIZES[1 - v]), size

@@ -96,6 +96,8 @@ RULES: dict[str, TaskRules] = {
                                              0.008),
     # a round bulb (any yaw at the grasp; the turn is a rotation) in a socket 2.5 mm wider than its base
     "light_bulb_in": TaskRules(("bulb0", "bulb1", "holder0", "holder1", "lamp"), 0.006),
+    # the fingers close across a 1.6 cm handle; the dirt particles are alike, so only the dustpans are told apart
+    "sweep_to_dustpan_of_size": TaskRules(("broom", "dustpan_tall", "dustpan_short"), 0.015),
 }
 
 

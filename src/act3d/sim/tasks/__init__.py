@@ -21,6 +21,7 @@ from act3d.sim.tasks.slide_block_to_color_target import SlideBlockToColorTarget
 from act3d.sim.tasks.slide_block_to_target import SlideBlockToTarget
 from act3d.sim.tasks.stack_blocks import StackBlocks
 from act3d.sim.tasks.stack_blocks_on_block import StackBlocksOnBlock
+from act3d.sim.tasks.sweep_to_dustpan_of_size import SweepToDustpanOfSize
 from act3d.sim.tasks.turn_tap import TurnTap
 
 TASKS: dict[str, type[Task]] = {
@@ -33,6 +34,7 @@ TASKS: dict[str, type[Task]] = {
         StackBlocks,
         PutItemInDrawer,
         PlaceShapeInShapeSorter, LightBulbIn,
+        SweepToDustpanOfSize,
     )
 }
 
