@@ -94,6 +94,7 @@ def _wrong_plan(env: SimEnv):
         "turn_tap": ("side", lambda s: "right" if s == "left" else "left"),
         "close_jar": ("jar", lambda j: 1 - j),
         "insert_onto_square_peg": ("spoke", lambda s: (s + 1) % 3),
+        "stack_cups": ("base", lambda b: (b + 1) % 3),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -153,3 +154,32 @@ def test_sim_list_shows_a_suite_and_what_is_missing(capsys):
     assert "suite act3d8" not in out
     assert main(["sim", "list", "--suite", "peract19"]) == 2
     assert "--suite: unknown suite 'peract19'; suites: act3d8, peract18" in capsys.readouterr().err
+
+
+def _settle(env: SimEnv, steps: int = 500) -> None:
+    for _ in range(steps):
+        env.executor.controller.hold_step()
+
+
+def test_stack_cups_nest_one_nest_height_apart_and_success_needs_both(envs):
+    """Cups dropped into one another settle NEST apart; success needs both others nested in the named cup."""
+    from act3d.sim.tasks.stack_cups import NEST
+
+    env = envs["stack_cups"]
+    env.reset(0, 0, cameras=False)
+    scene, task = env.scene, env.task
+    base = scene.body_pose(f"cup{task.base}")[0]
+    others = [i for i in range(3) if i != task.base]
+    for level, i in enumerate(others, start=1):
+        scene.set_free_body(f"cup{i}", base + [0.002, 0, level * NEST + 0.005], [0, 0, 0, 1])
+    scene.forward()
+    _settle(env)
+    for level, i in enumerate(others, start=1):
+        p = scene.body_pose(f"cup{i}")[0]
+        assert abs(p[2] - base[2] - level * NEST) < 0.2 * NEST and np.linalg.norm((p - base)[:2]) < 0.003
+    assert task.success(scene)
+    scene.set_free_body(f"cup{others[1]}", base + [0, 0.15, 0], [0, 0, 0, 1])
+    scene.forward()
+    _settle(env, 100)
+    assert not task.success(scene)
+

@@ -87,6 +87,8 @@ RULES: dict[str, TaskRules] = {
     # a square ring: a quarter turn leaves it the same
     "insert_onto_square_peg": TaskRules(("ring", "spoke0", "spoke1", "spoke2"), 0.01, np.pi / 2),
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
+    # the fingers close on a 6 mm rim from 8 cm open; the cup self-centres down its 12-degree taper
+    "stack_cups": TaskRules(("cup0", "cup1", "cup2"), 0.01),
 }
 
 

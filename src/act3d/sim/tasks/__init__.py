@@ -17,6 +17,7 @@ from act3d.sim.tasks.reach_target import ReachTarget
 from act3d.sim.tasks.slide_block_to_color_target import SlideBlockToColorTarget
 from act3d.sim.tasks.slide_block_to_target import SlideBlockToTarget
 from act3d.sim.tasks.stack_blocks import StackBlocks
+from act3d.sim.tasks.stack_cups import StackCups
 from act3d.sim.tasks.turn_tap import TurnTap
 
 TASKS: dict[str, type[Task]] = {
@@ -26,6 +27,7 @@ TASKS: dict[str, type[Task]] = {
         PutNutOnPeg,
         # RLBench tasks of the peract18 suite (act3d.sim.suites)
         SlideBlockToColorTarget, MeatOffGrill, TurnTap, CloseJar, PushButtons, InsertOntoSquarePeg, ReachAndDrag,
+        StackCups,
     )
 }
 
