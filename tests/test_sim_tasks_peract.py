@@ -89,6 +89,15 @@ def _wrong_plan(env: SimEnv):
         scene.model.body_pos[b] = real
         scene.forward()
         return plan
+    if env.task_name == "place_cups":  # the holder taken for one 15 cm farther back: the cups go down behind it
+        b = scene.body_id("holder")
+        real = scene.model.body_pos[b].copy()
+        scene.model.body_pos[b] = real + [0.15, 0, 0]
+        scene.forward()
+        plan = task.expert(scene)
+        scene.model.body_pos[b] = real
+        scene.forward()
+        return plan
     attribute, other = {
         "meat_off_grill": ("meat", lambda m: "steak" if m == "chicken" else "chicken"),
         "turn_tap": ("side", lambda s: "right" if s == "left" else "left"),
@@ -183,3 +192,22 @@ def test_stack_cups_nest_one_nest_height_apart_and_success_needs_both(envs):
     _settle(env, 100)
     assert not task.success(scene)
 
+
+def test_place_cups_counts_cups_seated_in_the_sockets(envs):
+    """A cup dropped into a socket settles NEST above its base and counts; one on the table does not."""
+    from act3d.sim.tasks.stack_cups import NEST
+
+    env = envs["place_cups"]
+    env.reset(0, 1, cameras=False)  # 2 cups
+    scene, task = env.scene, env.task
+    sockets = task._sockets(scene)
+    scene.set_free_body("cup0", sockets[2] + [0.002, 0, NEST + 0.005], [0, 0, 0, 1])
+    scene.forward()
+    _settle(env)
+    p = scene.body_pose("cup0")[0]
+    assert abs(p[2] - sockets[2][2] - NEST) < 0.2 * NEST and np.linalg.norm((p - sockets[2])[:2]) < 0.003
+    assert not task.success(scene)  # one of two
+    scene.set_free_body("cup1", sockets[0] + [0, -0.002, NEST + 0.005], [0, 0, 0, 1])
+    scene.forward()
+    _settle(env)
+    assert task.success(scene)

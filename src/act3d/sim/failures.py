@@ -89,6 +89,7 @@ RULES: dict[str, TaskRules] = {
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
     # the fingers close on a 6 mm rim from 8 cm open; the cup self-centres down its 12-degree taper
     "stack_cups": TaskRules(("cup0", "cup1", "cup2"), 0.01),
+    "place_cups": TaskRules(("cup0", "cup1", "cup2", "holder"), 0.01),
 }
 
 
