@@ -106,6 +106,15 @@ def _wrong_plan(env: SimEnv):
         scene.model.body_pos[b] = real
         scene.forward()
         return plan
+    if env.task_name == "place_cups":  # the holder taken for one 15 cm farther back: the cups go down behind it
+        b = scene.body_id("holder")
+        real = scene.model.body_pos[b].copy()
+        scene.model.body_pos[b] = real + [0.15, 0, 0]
+        scene.forward()
+        plan = task.expert(scene)
+        scene.model.body_pos[b] = real
+        scene.forward()
+        return plan
     attribute, other = {
         "meat_off_grill": ("meat", lambda m: "steak" if m == "chicken" else "chicken"),
         "turn_tap": ("side", lambda s: "right" if s == "left" else "left"),
@@ -115,6 +124,7 @@ def _wrong_plan(env: SimEnv):
         "place_shape_in_shape_sorter": ("shape", lambda s: "star" if s == "cube" else "cube"),
         "light_bulb_in": ("bulb", lambda b: 1 - b),
         "sweep_to_dustpan_of_size": ("size", lambda s: "short" if s == "tall" else "tall"),
+        "stack_cups": ("base", lambda b: (b + 1) % 3),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -198,6 +208,7 @@ def test_sim_list_shows_a_suite_and_what_is_missing(capsys):
 
 def _settle(env: SimEnv, steps: int = 20) -> None:
     """Let the objects move under gravity for ``steps`` control steps, the arm held still."""
+def _settle(env: SimEnv, steps: int = 500) -> None:
     for _ in range(steps):
         env.executor.controller.hold_step()
 
@@ -270,3 +281,44 @@ def test_sweep_to_dustpan_of_size_needs_all_the_dirt_in_the_named_dustpan(envs):
         assert put_dirt(size), size
         assert not put_dirt(size, ramp_too=True), size
         assert not put_dirt(SIZES[1 - v]), size
+def test_stack_cups_nest_one_nest_height_apart_and_success_needs_both(envs):
+    """Cups dropped into one another settle NEST apart; success needs both others nested in the named cup."""
+    from act3d.sim.tasks.stack_cups import NEST
+
+    env = envs["stack_cups"]
+    env.reset(0, 0, cameras=False)
+    scene, task = env.scene, env.task
+    base = scene.body_pose(f"cup{task.base}")[0]
+    others = [i for i in range(3) if i != task.base]
+    for level, i in enumerate(others, start=1):
+        scene.set_free_body(f"cup{i}", base + [0.002, 0, level * NEST + 0.005], [0, 0, 0, 1])
+    scene.forward()
+    _settle(env)
+    for level, i in enumerate(others, start=1):
+        p = scene.body_pose(f"cup{i}")[0]
+        assert abs(p[2] - base[2] - level * NEST) < 0.2 * NEST and np.linalg.norm((p - base)[:2]) < 0.003
+    assert task.success(scene)
+    scene.set_free_body(f"cup{others[1]}", base + [0, 0.15, 0], [0, 0, 0, 1])
+    scene.forward()
+    _settle(env, 100)
+    assert not task.success(scene)
+
+
+def test_place_cups_counts_cups_seated_in_the_sockets(envs):
+    """A cup dropped into a socket settles NEST above its base and counts; one on the table does not."""
+    from act3d.sim.tasks.stack_cups import NEST
+
+    env = envs["place_cups"]
+    env.reset(0, 1, cameras=False)  # 2 cups
+    scene, task = env.scene, env.task
+    sockets = task._sockets(scene)
+    scene.set_free_body("cup0", sockets[2] + [0.002, 0, NEST + 0.005], [0, 0, 0, 1])
+    scene.forward()
+    _settle(env)
+    p = scene.body_pose("cup0")[0]
+    assert abs(p[2] - sockets[2][2] - NEST) < 0.2 * NEST and np.linalg.norm((p - sockets[2])[:2]) < 0.003
+    assert not task.success(scene)  # one of two
+    scene.set_free_body("cup1", sockets[0] + [0, -0.002, NEST + 0.005], [0, 0, 0, 1])
+    scene.forward()
+    _settle(env)
+    assert task.success(scene)

@@ -98,6 +98,9 @@ RULES: dict[str, TaskRules] = {
     "light_bulb_in": TaskRules(("bulb0", "bulb1", "holder0", "holder1", "lamp"), 0.006),
     # the fingers close across a 1.6 cm handle; the dirt particles are alike, so only the dustpans are told apart
     "sweep_to_dustpan_of_size": TaskRules(("broom", "dustpan_tall", "dustpan_short"), 0.015),
+    # the fingers close on a 6 mm rim from 8 cm open; the cup self-centres down its 12-degree taper
+    "stack_cups": TaskRules(("cup0", "cup1", "cup2"), 0.01),
+    "place_cups": TaskRules(("cup0", "cup1", "cup2", "holder"), 0.01),
 }
 
 

@@ -10,6 +10,7 @@ from act3d.sim.tasks.meat_off_grill import MeatOffGrill
 from act3d.sim.tasks.open_drawer import OpenDrawer
 from act3d.sim.tasks.pick_and_lift import PickAndLift
 from act3d.sim.tasks.place_shape_in_shape_sorter import PlaceShapeInShapeSorter
+from act3d.sim.tasks.place_cups import PlaceCups
 from act3d.sim.tasks.push_button import PushButton
 from act3d.sim.tasks.push_buttons import PushButtons
 from act3d.sim.tasks.put_block_in_container import PutBlockInContainer
@@ -22,6 +23,7 @@ from act3d.sim.tasks.slide_block_to_target import SlideBlockToTarget
 from act3d.sim.tasks.stack_blocks import StackBlocks
 from act3d.sim.tasks.stack_blocks_on_block import StackBlocksOnBlock
 from act3d.sim.tasks.sweep_to_dustpan_of_size import SweepToDustpanOfSize
+from act3d.sim.tasks.stack_cups import StackCups
 from act3d.sim.tasks.turn_tap import TurnTap
 
 TASKS: dict[str, type[Task]] = {
@@ -35,6 +37,7 @@ TASKS: dict[str, type[Task]] = {
         PutItemInDrawer,
         PlaceShapeInShapeSorter, LightBulbIn,
         SweepToDustpanOfSize,
+        StackCups, PlaceCups,
     )
 }
 
