@@ -94,6 +94,7 @@ def _wrong_plan(env: SimEnv):
         "turn_tap": ("side", lambda s: "right" if s == "left" else "left"),
         "close_jar": ("jar", lambda j: 1 - j),
         "insert_onto_square_peg": ("spoke", lambda s: (s + 1) % 3),
+        "put_groceries_in_cupboard": ("item", lambda _: task.on_table[1]),  # another item on the table
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -153,3 +154,41 @@ def test_sim_list_shows_a_suite_and_what_is_missing(capsys):
     assert "suite act3d8" not in out
     assert main(["sim", "list", "--suite", "peract19"]) == 2
     assert "--suite: unknown suite 'peract19'; suites: act3d8, peract18" in capsys.readouterr().err
+
+
+def test_put_groceries_in_cupboard_items_match_their_models_and_the_others_are_stowed(envs):
+    """Each item's coded bottom and top are those of its compiled model (robosuite's meshes as scaled
+    here, or the box); a reset puts the named item and two others on the table, apart, and stows the
+    rest out of view behind the room's wall."""
+    import mujoco
+
+    from act3d.sim.scene import TABLE_TOP_Z
+    from act3d.sim.tasks import put_groceries_in_cupboard as groceries
+
+    env = envs["put_groceries_in_cupboard"]
+    m = env.scene.model
+    for i, g in enumerate(groceries.GROCERIES):
+        geom = m.geom(f"item{i}_geom").id
+        if m.geom_type[geom] == mujoco.mjtGeom.mjGEOM_MESH:
+            mesh = m.geom_dataid[geom]
+            verts = m.mesh_vert[m.mesh_vertadr[mesh]:m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
+            R = np.empty(9)
+            mujoco.mju_quat2Mat(R, m.geom_quat[geom])
+            z = (verts @ R.reshape(3, 3).T + m.geom_pos[geom])[:, 2]
+        else:
+            z = np.array([-1.0, 1.0]) * m.geom_size[geom][2]
+        assert abs(z.min() - g.bottom) < 1e-3 and abs(z.max() - g.top) < 1e-3, g.name
+    for seed in range(3):
+        env.reset(seed, 4, cameras=False)
+        task = env.task
+        assert task.on_table[0] == 4 and len(set(task.on_table)) == groceries.N_ON_TABLE
+        spots = []
+        for i, g in enumerate(groceries.GROCERIES):
+            pos = env.scene.body_pose(f"item{i}")[0]
+            if i in task.on_table:
+                assert abs(pos[2] + g.bottom - TABLE_TOP_Z) < 5e-3, g.name  # resting (meshes sink up to 4 mm)
+                spots.append(pos[:2])
+            else:
+                assert pos[1] > groceries.STOWED_Y - 0.1, g.name
+        gaps = [np.linalg.norm(a - b) for k, a in enumerate(spots) for b in spots[k + 1:]]
+        assert min(gaps) >= groceries.SPACING - 0.01

@@ -87,6 +87,8 @@ RULES: dict[str, TaskRules] = {
     # a square ring: a quarter turn leaves it the same
     "insert_onto_square_peg": TaskRules(("ring", "spoke0", "spoke1", "spoke2"), 0.01, np.pi / 2),
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
+    # items 3.6-5 cm across between fingers opening 8 cm; the cupboard 28 cm wide inside
+    "put_groceries_in_cupboard": TaskRules(tuple(f"item{i}" for i in range(9)) + ("cupboard",), 0.015),
 }
 
 
