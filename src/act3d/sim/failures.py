@@ -101,6 +101,8 @@ RULES: dict[str, TaskRules] = {
     # the fingers close on a 6 mm rim from 8 cm open; the cup self-centres down its 12-degree taper
     "stack_cups": TaskRules(("cup0", "cup1", "cup2"), 0.01),
     "place_cups": TaskRules(("cup0", "cup1", "cup2", "holder"), 0.01),
+    # items 3.6-5 cm across between fingers opening 8 cm; the cupboard 28 cm wide inside
+    "put_groceries_in_cupboard": TaskRules(tuple(f"item{i}" for i in range(9)) + ("cupboard",), 0.015),
 }
 
 

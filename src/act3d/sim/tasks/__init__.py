@@ -15,6 +15,7 @@ from act3d.sim.tasks.push_button import PushButton
 from act3d.sim.tasks.push_buttons import PushButtons
 from act3d.sim.tasks.put_block_in_container import PutBlockInContainer
 from act3d.sim.tasks.put_item_in_drawer import PutItemInDrawer
+from act3d.sim.tasks.put_groceries_in_cupboard import PutGroceriesInCupboard
 from act3d.sim.tasks.put_nut_on_peg import PutNutOnPeg
 from act3d.sim.tasks.reach_and_drag import ReachAndDrag
 from act3d.sim.tasks.reach_target import ReachTarget
@@ -38,6 +39,7 @@ TASKS: dict[str, type[Task]] = {
         PlaceShapeInShapeSorter, LightBulbIn,
         SweepToDustpanOfSize,
         StackCups, PlaceCups,
+        PutGroceriesInCupboard,
     )
 }
 
