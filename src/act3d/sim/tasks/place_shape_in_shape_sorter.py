@@ -33,6 +33,7 @@ from act3d.sim.tasks.base import (
     Task,
     fold_angle,
     keypose,
+    pick_keyposes,
     rot_z,
     sample_positions,
     top_down_quat,
@@ -266,12 +267,9 @@ class PlaceShapeInShapeSorter(Task):
         grasp = np.r_[pos[:2] + grasp_offset, TABLE_TOP_Z + 2 * SHAPE_H - GRASP_DOWN]
         # carried, the shape turns with the hand by f - g about the grip site
         release = np.r_[hole + rot_z(f - g)[:2, :2] @ grasp_offset, TABLE_TOP_Z + SORTER_H + RELEASE_UP]
-        q, q_hole = top_down_quat(g), top_down_quat(f)
+        q_hole = top_down_quat(f)
         return [
-            keypose(grasp + [0, 0, 0.1], q, True),
-            keypose(grasp, q, True),
-            keypose(grasp, q, False),
-            keypose(grasp + [0, 0, 0.15], q, False),
+            *pick_keyposes(grasp, g, approach=0.1, lift=0.15),
             keypose(release + [0, 0, 0.07], q_hole, False),
             keypose(release, q_hole, False, ignore_collisions=True),
             keypose(release, q_hole, True, ignore_collisions=True),

@@ -15,6 +15,7 @@ from act3d.sim.tasks.base import (
     fold_angle,
     keypose,
     palette_rgba,
+    pick_keyposes,
     top_down_quat,
     yaw_of,
     z_quat,
@@ -79,12 +80,9 @@ class ReachAndDrag(ColourTask):
         _, yaw, a = min(options, key=lambda o: o[0])
         start = np.r_[behind - CONTACT * a, grasp[2] + 0.004]  # the stick just clear of the table
         end = start - np.r_[away * (np.linalg.norm((cube - target)[:2]) + GAP), 0.0]
-        q0, q1 = top_down_quat(g0), top_down_quat(yaw)
+        q1 = top_down_quat(yaw)
         return [
-            keypose(grasp + [0, 0, 0.1], q0, True),
-            keypose(grasp, q0, True),
-            keypose(grasp, q0, False),
-            keypose(grasp + [0, 0, 0.1], q0, False),
+            *pick_keyposes(grasp, g0, approach=0.1, lift=0.1),
             keypose(start + [0, 0, 0.06], q1, False),
             keypose(start, q1, False),
             keypose(end, q1, False, ignore_collisions=True),
