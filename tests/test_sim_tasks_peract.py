@@ -109,6 +109,7 @@ def _wrong_plan(env: SimEnv):
         "turn_tap": ("side", lambda s: "right" if s == "left" else "left"),
         "close_jar": ("jar", lambda j: 1 - j),
         "insert_onto_square_peg": ("spoke", lambda s: (s + 1) % 3),
+        "place_wine_at_rack_location": ("slot", lambda s: "right" if s == "left" else "left"),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -128,6 +129,30 @@ def test_success_is_false_after_a_scripted_wrong_action(task, envs):
     for k in wrong:
         env.step(k)
     assert not env.success, task
+
+
+def test_place_wine_success_needs_the_bottle_resting_in_the_named_slot():
+    """The bottle laid in each slot in turn (gripper open), then held 3 cm above the named one: only
+    the named slot counts, and only with the bottle resting in it."""
+    from act3d.sim.tasks.base import z_quat
+    from act3d.sim.tasks.place_wine_at_rack_location import SLOTS
+
+    env = SimEnv("place_wine_at_rack_location")
+    env.reset(5, SLOTS.index("left"), cameras=False)
+    task, scene = env.task, env.scene
+
+    def lay(slot: str, lift: float = 0.0) -> None:
+        named, task.slot = task.slot, slot
+        centre, rack_yaw = task._slot(scene)
+        task.slot = named
+        scene.set_free_body("wine_bottle", centre + [0, 0, lift], z_quat(rack_yaw))
+        scene.forward()
+
+    for slot in SLOTS:
+        lay(slot)
+        assert task.success(scene) == (slot == "left"), slot
+    lay("left", lift=0.03)
+    assert not task.success(scene)
 
 
 def test_suites_name_known_tasks_and_incomplete_suites_are_refused():

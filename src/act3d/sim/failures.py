@@ -89,6 +89,8 @@ RULES: dict[str, TaskRules] = {
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
     # success needs 2 cm of alignment with the square
     "stack_blocks": TaskRules(("square",) + tuple(f"block{i}" for i in range(8)), 0.01, np.pi / 2),
+    # a 5 cm bottle between fingers opening 8 cm, cradles with 6 mm clearance either side
+    "place_wine_at_rack_location": TaskRules(("wine_bottle", "rack"), 0.01),
 }
 
 

@@ -8,6 +8,7 @@ from act3d.sim.tasks.insert_onto_square_peg import InsertOntoSquarePeg
 from act3d.sim.tasks.meat_off_grill import MeatOffGrill
 from act3d.sim.tasks.open_drawer import OpenDrawer
 from act3d.sim.tasks.pick_and_lift import PickAndLift
+from act3d.sim.tasks.place_wine_at_rack_location import PlaceWineAtRackLocation
 from act3d.sim.tasks.push_button import PushButton
 from act3d.sim.tasks.push_buttons import PushButtons
 from act3d.sim.tasks.put_block_in_container import PutBlockInContainer
@@ -27,7 +28,7 @@ TASKS: dict[str, type[Task]] = {
         PutNutOnPeg,
         # RLBench tasks of the peract18 suite (act3d.sim.suites)
         SlideBlockToColorTarget, MeatOffGrill, TurnTap, CloseJar, PushButtons, InsertOntoSquarePeg, ReachAndDrag,
-        StackBlocks,
+        StackBlocks, PlaceWineAtRackLocation,
     )
 }
 
