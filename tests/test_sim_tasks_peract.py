@@ -126,6 +126,7 @@ def _wrong_plan(env: SimEnv):
         "sweep_to_dustpan_of_size": ("size", lambda s: "short" if s == "tall" else "tall"),
         "stack_cups": ("base", lambda b: (b + 1) % 3),
         "put_groceries_in_cupboard": ("item", lambda _: task.on_table[1]),  # another item on the table
+        "place_wine_at_rack_location": ("slot", lambda s: "right" if s == "left" else "left"),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))
@@ -167,6 +168,28 @@ def test_put_item_in_drawer_succeeds_only_with_the_block_in_the_named_drawer(env
     scene.set_free_body("item", resting + [0.0, 0.0, 0.1], cabinet_quat)  # above the named drawer, not in it
     scene.forward()
     assert not env.task.success(scene)
+def test_place_wine_success_needs_the_bottle_resting_in_the_named_slot():
+    """The bottle laid in each slot in turn (gripper open), then held 3 cm above the named one: only
+    the named slot counts, and only with the bottle resting in it."""
+    from act3d.sim.tasks.base import z_quat
+    from act3d.sim.tasks.place_wine_at_rack_location import SLOTS
+
+    env = SimEnv("place_wine_at_rack_location")
+    env.reset(5, SLOTS.index("left"), cameras=False)
+    task, scene = env.task, env.scene
+
+    def lay(slot: str, lift: float = 0.0) -> None:
+        named, task.slot = task.slot, slot
+        centre, rack_yaw = task._slot(scene)
+        task.slot = named
+        scene.set_free_body("wine_bottle", centre + [0, 0, lift], z_quat(rack_yaw))
+        scene.forward()
+
+    for slot in SLOTS:
+        lay(slot)
+        assert task.success(scene) == (slot == "left"), slot
+    lay("left", lift=0.03)
+    assert not task.success(scene)
 
 
 def test_suites_name_known_tasks_and_incomplete_suites_are_refused():

@@ -103,6 +103,8 @@ RULES: dict[str, TaskRules] = {
     "place_cups": TaskRules(("cup0", "cup1", "cup2", "holder"), 0.01),
     # items 3.6-5 cm across between fingers opening 8 cm; the cupboard 28 cm wide inside
     "put_groceries_in_cupboard": TaskRules(tuple(f"item{i}" for i in range(9)) + ("cupboard",), 0.015),
+    # a 5 cm bottle between fingers opening 8 cm, cradles with 6 mm clearance either side
+    "place_wine_at_rack_location": TaskRules(("wine_bottle", "rack"), 0.01),
 }
 
 

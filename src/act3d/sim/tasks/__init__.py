@@ -11,6 +11,7 @@ from act3d.sim.tasks.open_drawer import OpenDrawer
 from act3d.sim.tasks.pick_and_lift import PickAndLift
 from act3d.sim.tasks.place_cups import PlaceCups
 from act3d.sim.tasks.place_shape_in_shape_sorter import PlaceShapeInShapeSorter
+from act3d.sim.tasks.place_wine_at_rack_location import PlaceWineAtRackLocation
 from act3d.sim.tasks.push_button import PushButton
 from act3d.sim.tasks.push_buttons import PushButtons
 from act3d.sim.tasks.put_block_in_container import PutBlockInContainer
@@ -35,7 +36,7 @@ TASKS: dict[str, type[Task]] = {
         # RLBench tasks of the peract18 suite (act3d.sim.suites)
         SlideBlockToColorTarget, MeatOffGrill, TurnTap, CloseJar, PushButtons, InsertOntoSquarePeg, ReachAndDrag,
         StackBlocks, PutItemInDrawer, PlaceShapeInShapeSorter, LightBulbIn, SweepToDustpanOfSize, StackCups, PlaceCups,
-        PutGroceriesInCupboard,
+        PutGroceriesInCupboard, PlaceWineAtRackLocation,
     )
 }
 
