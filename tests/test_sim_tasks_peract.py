@@ -94,6 +94,7 @@ def _wrong_plan(env: SimEnv):
         "turn_tap": ("side", lambda s: "right" if s == "left" else "left"),
         "close_jar": ("jar", lambda j: 1 - j),
         "insert_onto_square_peg": ("spoke", lambda s: (s + 1) % 3),
+        "put_money_in_safe": ("shelf", lambda s: (s + 1) % 3),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))

@@ -87,6 +87,8 @@ RULES: dict[str, TaskRules] = {
     # a square ring: a quarter turn leaves it the same
     "insert_onto_square_peg": TaskRules(("ring", "spoke0", "spoke1", "spoke2"), 0.01, np.pi / 2),
     "reach_and_drag": TaskRules(("stick", "cube", "target"), 0.015),
+    # a 6 cm wide stack of notes between fingers opening 8 cm; the shelves are 11 cm apart
+    "put_money_in_safe": TaskRules(("money", "shelf0", "shelf1", "shelf2"), 0.015),
 }
 
 

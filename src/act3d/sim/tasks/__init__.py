@@ -11,6 +11,7 @@ from act3d.sim.tasks.pick_and_lift import PickAndLift
 from act3d.sim.tasks.push_button import PushButton
 from act3d.sim.tasks.push_buttons import PushButtons
 from act3d.sim.tasks.put_block_in_container import PutBlockInContainer
+from act3d.sim.tasks.put_money_in_safe import PutMoneyInSafe
 from act3d.sim.tasks.put_nut_on_peg import PutNutOnPeg
 from act3d.sim.tasks.reach_and_drag import ReachAndDrag
 from act3d.sim.tasks.reach_target import ReachTarget
@@ -26,6 +27,7 @@ TASKS: dict[str, type[Task]] = {
         PutNutOnPeg,
         # RLBench tasks of the peract18 suite (act3d.sim.suites)
         SlideBlockToColorTarget, MeatOffGrill, TurnTap, CloseJar, PushButtons, InsertOntoSquarePeg, ReachAndDrag,
+        PutMoneyInSafe,
     )
 }
 

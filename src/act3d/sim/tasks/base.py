@@ -62,6 +62,15 @@ def top_down_quat(yaw: float) -> np.ndarray:
     return matrix_to_quat(rot_z(yaw) @ _DOWN)
 
 
+def pitched_quat(yaw: float, pitch: float) -> np.ndarray:
+    """(4,) xyzw grip orientation whose approach (z) points along world yaw ``yaw`` tipped down by
+    ``pitch`` radians below horizontal, the fingers opening horizontally across it."""
+    inward = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    across = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    approach = np.cos(pitch) * inward - np.sin(pitch) * np.array([0.0, 0.0, 1.0])
+    return matrix_to_quat(np.stack([across, np.cross(approach, across), approach], axis=1))
+
+
 def fold_angle(angle: float, period: float) -> float:
     """``angle`` (radians) moved by whole periods into [-period/2, period/2)."""
     return float((angle + period / 2) % period - period / 2)
