@@ -127,6 +127,7 @@ def _wrong_plan(env: SimEnv):
         "stack_cups": ("base", lambda b: (b + 1) % 3),
         "put_groceries_in_cupboard": ("item", lambda _: task.on_table[1]),  # another item on the table
         "place_wine_at_rack_location": ("slot", lambda s: "right" if s == "left" else "left"),
+        "put_money_in_safe": ("shelf", lambda s: (s + 1) % 3),
     }[env.task_name]
     right = getattr(task, attribute)
     setattr(task, attribute, other(right))

@@ -105,6 +105,8 @@ RULES: dict[str, TaskRules] = {
     "put_groceries_in_cupboard": TaskRules(tuple(f"item{i}" for i in range(9)) + ("cupboard",), 0.015),
     # a 5 cm bottle between fingers opening 8 cm, cradles with 6 mm clearance either side
     "place_wine_at_rack_location": TaskRules(("wine_bottle", "rack"), 0.01),
+    # a 6 cm wide stack of notes between fingers opening 8 cm; the shelves are 11 cm apart
+    "put_money_in_safe": TaskRules(("money", "shelf0", "shelf1", "shelf2"), 0.015),
 }
 
 
