@@ -93,6 +93,35 @@ def test_planning_is_deterministic_under_a_seed(wall_scene):
     assert paths[0].shape == paths[1].shape and np.allclose(paths[0], paths[1])
 
 
+def test_the_path_search_budget_is_collision_checks_so_a_slower_machine_plans_the_same(wall_scene):
+    """RRTConnect stops after ``rrt_max_checks`` collision checks, not after some seconds: collision
+    checks made 30 ms slower (the search then outlasts the 3 s that was once its time limit) give the
+    same path, and a budget too small for the wall gives ``no_path``."""
+    import time
+
+    from act3d.sim.planner import MotionPlanner, PlannerConfig
+
+    def planned(config, delay):
+        ex = _executor(wall_scene)
+        assert ex.execute(Keypose(START, top_down_quat(0.0), True)).success
+        planner = MotionPlanner(wall_scene, config, seed=3)
+        check = planner.valid
+
+        def slow_check(q):
+            time.sleep(delay)
+            return check(q)
+
+        planner.valid = slow_check
+        return planner.plan(GOAL, top_down_quat(0.0))
+
+    fast, method = planned(PlannerConfig(), 0.0)
+    slow, _ = planned(PlannerConfig(), 0.03)
+    assert method == "rrt" and fast.shape == slow.shape and np.allclose(fast, slow)
+    with pytest.raises(PlanningError) as err:
+        planned(PlannerConfig(rrt_max_checks=5), 0.0)
+    assert err.value.reason == "no_path"
+
+
 def test_ignore_collisions_lets_the_gripper_touch(wall_scene):
     ex = _executor(wall_scene)
     above = np.array([0.5, 0.0, TABLE_TOP_Z + WALL_H + 0.1])

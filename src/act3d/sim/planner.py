@@ -15,10 +15,12 @@ from dataclasses import dataclass
 import mink
 import mujoco
 import numpy as np
+import qpsolvers
+from mink.solve_ik import build_ik
 
 from act3d.errors import Act3DError
 from act3d.geometry import quat_angle, quat_to_matrix, quat_xyzw_to_wxyz
-from act3d.sim.scene import HOME_QPOS, Scene
+from act3d.sim.scene import ARM_JOINTS, FINGER_JOINTS, GRIP_SITE, HOME_QPOS, Scene, robot_model
 
 
 class PlanningError(Act3DError):
@@ -29,9 +31,14 @@ class PlanningError(Act3DError):
         self.reason = reason
 
 
+def _joint_qpos(model: mujoco.MjModel, names) -> np.ndarray:
+    """qpos addresses of the named scalar joints."""
+    return model.jnt_qposadr[[model.joint(n).id for n in names]]
+
+
 @dataclass
 class PlannerConfig:
-    """Tolerances (metres / radians), budgets (seconds) and resolutions."""
+    """Tolerances (metres / radians), budgets and resolutions."""
 
     ik_position_tol: float = 1e-3
     ik_rotation_tol: float = 1e-2
@@ -46,7 +53,9 @@ class PlannerConfig:
     # a gripper contact this much deeper than penetration_tol at one IK solution collides at every other
     # (solutions differ by < 2 * ik_position_tol + 2 * ik_rotation_tol * 0.15 m at the gripper's geoms)
     gripper_margin: float = 5e-3
-    rrt_timeout: float = 3.0
+    # RRTConnect's budget, in collision checks rather than seconds, so that a plan does not depend on
+    # the machine's speed or load (4,000 checks take about 3 s on a 2-core CPU, 700-1,600 checks/s)
+    rrt_max_checks: int = 4000
     rrt_range: float = 0.5
     limit_margin: float = 0.03  # radians kept clear of the joint limits (MuJoCo's limits are soft)
     preferred_clearance: float = 0.15  # radians: IK goals closer to a joint limit rank last
@@ -72,14 +81,19 @@ class MotionPlanner:
         self.config = config or PlannerConfig()
         self.rng = np.random.default_rng(seed)
         self._scratch = mujoco.MjData(scene.model)
-        self._ik_conf = mink.Configuration(scene.model)
-        self._frame_task = mink.FrameTask("gripper0_grip_site", "site", position_cost=1.0, orientation_cost=0.5)
-        self._posture = mink.PostureTask(scene.model, cost=self.config.posture_cost)
-        self._limits = [mink.ConfigurationLimit(scene.model)]
-        m = scene.model
-        scalar = [j for j in range(m.njnt) if m.jnt_limited[j] and m.jnt_type[j] in (2, 3)]  # slide, hinge
-        self._limited_qpos = m.jnt_qposadr[scalar]
-        self._limited_range = m.jnt_range[scalar]
+        # IK runs on the robot alone (the scene without its objects): the objects' joints only added
+        # decoupled, motionless variables to every QP, and most of its cost
+        ik_model = robot_model()
+        self._ik_conf = mink.Configuration(ik_model)
+        self._frame_task = mink.FrameTask(GRIP_SITE, "site", position_cost=1.0, orientation_cost=0.5)
+        self._posture = mink.PostureTask(ik_model, cost=self.config.posture_cost)
+        self._limits = [mink.ConfigurationLimit(ik_model)]
+        self._ik_site = ik_model.site(GRIP_SITE).id
+        self._ik_arm = _joint_qpos(ik_model, ARM_JOINTS)
+        self._ik_fingers = _joint_qpos(ik_model, FINGER_JOINTS)
+        if ik_model.nq != len(self._ik_arm) + len(self._ik_fingers):
+            raise RuntimeError(f"the robot model has {ik_model.nq} joint coordinates, expected the arm's and fingers'")
+        self._ik_range = ik_model.jnt_range[[ik_model.joint(n).id for n in (*ARM_JOINTS, *FINGER_JOINTS)]]
         self._robot = set(scene.robot_geoms.tolist())
         self._gripper = set(scene.gripper_geoms.tolist())
         self._held: tuple[int, np.ndarray] | None = None  # (free joint qpos address, T_hand_object)
@@ -94,10 +108,12 @@ class MotionPlanner:
     def ik(self, position: np.ndarray, quat_xyzw: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
         """Joint angles (7,) putting the grip site at the pose, or None if not converged."""
         cfg, sc = self.config, self.scene
-        q = self.scene.data.qpos.copy()
-        q[sc.arm_qpos] = q_seed
-        # MuJoCo's soft limits let joints (a closed drawer, a pressed finger) sit a hair outside them
-        q[self._limited_qpos] = np.clip(q[self._limited_qpos], *self._limited_range.T)
+        q = np.empty(len(self._ik_arm) + len(self._ik_fingers))
+        q[self._ik_arm] = q_seed
+        q[self._ik_fingers] = sc.data.qpos[sc.finger_qpos]
+        # MuJoCo's soft limits let joints (a pressed finger) sit a hair outside them
+        order = np.concatenate([self._ik_arm, self._ik_fingers])
+        q[order] = np.clip(q[order], *self._ik_range.T)
         self._ik_conf.update(q)
         target = mink.SE3.from_rotation_and_translation(
             mink.SO3(quat_xyzw_to_wxyz(np.asarray(quat_xyzw, dtype=np.float64))), np.asarray(position, float)
@@ -106,20 +122,22 @@ class MotionPlanner:
         self._posture.set_target(q)
         R_target = quat_to_matrix(quat_xyzw)
         for _ in range(cfg.ik_iterations):
+            # mink.solve_ik without its per-call joint-limit check (a warning only, and a tenth of the
+            # IK's time); dt = 1, so the QP's solution is the velocity
+            problem = build_ik(self._ik_conf, [self._frame_task, self._posture], 1.0, 1e-4, self._limits)
             try:
-                vel = mink.solve_ik(
-                    self._ik_conf, [self._frame_task, self._posture], 1.0, "quadprog", damping=1e-4,
-                    limits=self._limits,
-                )
-            except (AssertionError, ValueError):  # infeasible QP (a seed outside the limits)
+                vel = qpsolvers.solve_problem(problem, solver="quadprog").x
+            except ValueError:  # infeasible QP (a seed outside the limits)
+                return None
+            if vel is None:
                 return None
             self._ik_conf.integrate_inplace(vel, 1.0)
             d = self._ik_conf.data
-            pos_err = np.linalg.norm(d.site_xpos[sc.grip_site] - position)
-            R = d.site_xmat[sc.grip_site].reshape(3, 3)
+            pos_err = np.linalg.norm(d.site_xpos[self._ik_site] - position)
+            R = d.site_xmat[self._ik_site].reshape(3, 3)
             rot_err = np.arccos(np.clip((np.trace(R_target.T @ R) - 1) / 2, -1, 1))
             if pos_err < cfg.ik_position_tol and rot_err < cfg.ik_rotation_tol:
-                qa = self._ik_conf.q[sc.arm_qpos].copy()
+                qa = self._ik_conf.q[self._ik_arm].copy()
                 lo, hi = sc.arm_limits[:, 0] + cfg.limit_margin / 2, sc.arm_limits[:, 1] - cfg.limit_margin / 2
                 return qa if np.all(qa >= lo) and np.all(qa <= hi) else None
         return None
@@ -247,8 +265,11 @@ class MotionPlanner:
             qi = self.ik(p0 + t * (np.asarray(position) - p0), _slerp(q0, quat_xyzw, t), q)
             if qi is None or np.max(np.abs(qi - q)) > cfg.max_joint_jump or not self.segment_valid(q, qi):
                 return None
-            if self.clearance(qi) < cfg.line_clearance:
-                return None  # heading into a joint limit: a goal from several IK seeds does better
+            if not self._ignore and self.clearance(qi) < cfg.line_clearance:
+                # heading into a joint limit: a goal from several IK seeds does better. Not for a contact
+                # move (ignore_collisions): the line is its path, and a joint-space detour that ignores
+                # the gripper's contacts sweeps through what it touches (IK keeps limit_margin / 2).
+                return None
             path.append(qi)
             q = qi
         return np.array(path)
@@ -270,7 +291,14 @@ class MotionPlanner:
             bounds.setHigh(i, float(hi))
         space.setBounds(bounds)
         ss = og.SimpleSetup(space)
-        ss.setStateValidityChecker(lambda s: self.valid(np.array([s[i] for i in range(7)])))
+        checks = 0
+
+        def valid(state) -> bool:
+            nonlocal checks
+            checks += 1
+            return self.valid(np.array([state[i] for i in range(7)]))
+
+        ss.setStateValidityChecker(valid)
         si = ss.getSpaceInformation()
         si.setStateValidityCheckingResolution(self.config.check_step / space.getMaximumExtent())
         start, goal = space.allocState(), space.allocState()
@@ -280,7 +308,8 @@ class MotionPlanner:
         planner = og.RRTConnect(si)
         planner.setRange(self.config.rrt_range)
         ss.setPlanner(planner)
-        if not ss.solve(self.config.rrt_timeout) or not ss.haveExactSolutionPath():
+        budget = ob.PlannerTerminationCondition(lambda: checks >= self.config.rrt_max_checks)
+        if not ss.solve(budget) or not ss.haveExactSolutionPath():
             return None
         states = ss.getSolutionPath().getStates()
         path = np.array([[s[i] for i in range(7)] for s in states])

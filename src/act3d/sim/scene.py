@@ -112,6 +112,13 @@ def build_model(
     return model
 
 
+@lru_cache(maxsize=1)
+def robot_model() -> mujoco.MjModel:
+    """The scene without objects (the robot on its table), compiled once: for kinematics alone, such as
+    the planner's IK. Read-only; its joints are the arm's and the fingers'."""
+    return build_model("")
+
+
 def _ids(model, kind, names) -> np.ndarray:
     out = []
     for n in names:
