@@ -36,6 +36,21 @@ def test_colour_tasks_name_one_variation_per_colour():
         type("Unnamed", (ColourTask,), {"name": "unnamed"})
 
 
+def test_choice_tasks_fill_their_template_argument_with_the_variations_word():
+    from act3d.sim.tasks.base import ChoiceTask, ColourTask
+
+    choice_tasks = [t for t in TASKS.values() if issubclass(t, ChoiceTask) and not issubclass(t, ColourTask)]
+    assert len(choice_tasks) >= 10
+    for task in choice_tasks:
+        assert len(set(task.choices)) == len(task.choices) == len(task.variations) >= 2
+        for v, word in enumerate(task.choices):
+            assert task.variation_args(v) == {task.argument: word}
+            assert task.variations[v].split()[: len(word.split())] == word.split()
+            assert word in task.example_instruction(v), (task.name, v)
+    with pytest.raises(TypeError, match="argument .* and choices"):
+        type("NoChoices", (ChoiceTask,), {"name": "no_choices", "argument": "side"})
+
+
 def test_unknown_task_lists_the_valid_ones():
     with pytest.raises(ValueError, match="valid tasks: .*pick_and_lift"):
         get_task("pick_up_cup")

@@ -64,9 +64,12 @@ def top_down_quat(yaw: float) -> np.ndarray:
 
 def pitched_quat(yaw: float, pitch: float) -> np.ndarray:
     """(4,) xyzw grip orientation whose approach (z) points along world yaw ``yaw`` tipped down by
-    ``pitch`` radians below horizontal, the fingers opening horizontally across it."""
+    ``pitch`` radians below horizontal, the fingers opening horizontally across it. Of the two rolls
+    about the approach that do this, the one with the hand's x axis to the approach's right: the
+    Panda's wrist reaches it with the arm in its usual posture (the other roll twists the base
+    joint half a turn)."""
     inward = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    across = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    across = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
     approach = np.cos(pitch) * inward - np.sin(pitch) * np.array([0.0, 0.0, 1.0])
     return matrix_to_quat(np.stack([across, np.cross(approach, across), approach], axis=1))
 
@@ -206,20 +209,39 @@ class Task:
         return TABLE_TOP_Z + half_height
 
 
-class ColourTask(Task):
+class ChoiceTask(Task):
+    """A task whose variation is one word of its instructions: variation ``i`` fills the template
+    argument ``argument`` with ``choices[i]``, and is listed as ``"<choice> <noun>"`` (the choice
+    alone when ``noun`` is empty)."""
+
+    argument: ClassVar[str] = ""
+    choices: ClassVar[tuple[str, ...]] = ()
+    noun: ClassVar[str] = ""
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "name" not in cls.__dict__:
+            return  # a further base class (ColourTask)
+        if not cls.argument or not cls.choices:
+            raise TypeError(f"{cls.__name__}: set argument (the template argument) and choices")
+        cls.variations = tuple(f"{c} {cls.noun}" if cls.noun else c for c in cls.choices)
+
+    @classmethod
+    def variation_args(cls, variation: int) -> dict:
+        return {cls.argument: cls.choices[variation]}
+
+
+class ColourTask(ChoiceTask):
     """A task whose variation is the colour of the object it names: ``variations`` are
     ``"<colour> <colour_of>"`` for every colour of ``palette`` (:data:`COLOR_NAMES` by default,
     :data:`PALETTE20_NAMES` for the RLBench tasks); the template argument is ``color``."""
 
     colour_of: ClassVar[str] = ""
     palette: ClassVar[tuple[str, ...]] = COLOR_NAMES
+    argument = "color"
 
     def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
         if not cls.colour_of:
             raise TypeError(f"{cls.__name__}: set colour_of (the object the colour names)")
-        cls.variations = tuple(f"{c} {cls.colour_of}" for c in cls.palette)
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"color": cls.palette[variation]}
+        cls.choices, cls.noun = cls.palette, cls.colour_of
+        super().__init_subclass__(**kwargs)

@@ -9,7 +9,7 @@ import numpy as np
 from act3d.geometry import quat_to_matrix
 from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
-    Task,
+    ChoiceTask,
     grasp_yaw,
     pick_keyposes,
     place_keyposes,
@@ -26,17 +26,14 @@ SLOT_Y = {"chicken": 0.055, "steak": -0.055}  # where each piece lies on the gri
 IN_FRONT = 0.08  # set down this far in front of the grill's front edge
 
 
-class MeatOffGrill(Task):
+class MeatOffGrill(ChoiceTask):
     name = "meat_off_grill"
     templates = (
         "take the {meat} off the grill", "pick up the {meat} and put it down next to the grill",
         "remove the {meat} from the grill and set it aside",
     )
-    variations = MEAT
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"meat": MEAT[variation]}
+    argument = "meat"
+    choices = MEAT
 
     @classmethod
     def objects_xml(cls) -> str:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from act3d.geometry import matrix_to_quat, quat_to_matrix
-from act3d.sim.tasks.base import TABLE_TOP_Z, Task, keypose, z_quat
+from act3d.sim.tasks.base import TABLE_TOP_Z, ChoiceTask, keypose, z_quat
 
 NAMES = ("bottom", "middle", "top")
 DEPTH, WIDTH, HEIGHT = 0.12, 0.14, 0.2  # cabinet half sizes
@@ -88,14 +88,12 @@ def handle_grasp(scene, drawer: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return g.xpos.copy(), inward, approach, matrix_to_quat(R)
 
 
-class OpenDrawer(Task):
+class OpenDrawer(ChoiceTask):
     name = "open_drawer"
     templates = ("open the {drawer} drawer", "pull the {drawer} drawer open", "slide the {drawer} drawer out")
-    variations = tuple(f"{n} drawer" for n in NAMES)
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"drawer": NAMES[variation]}
+    argument = "drawer"
+    choices = NAMES
+    noun = "drawer"
 
     @classmethod
     def objects_xml(cls) -> str:

@@ -30,7 +30,7 @@ import numpy as np
 
 from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
-    Task,
+    ChoiceTask,
     fold_angle,
     keypose,
     pick_keyposes,
@@ -203,17 +203,14 @@ def _prism_asset() -> str:
             '<option><flag multiccd="enable"/></option>')
 
 
-class PlaceShapeInShapeSorter(Task):
+class PlaceShapeInShapeSorter(ChoiceTask):
     name = "place_shape_in_shape_sorter"
     templates = (
         "drop the {shape} into the shape sorter", "lift the {shape} and let it fall into the sorter through its hole",
         "fit the {shape} through its hole in the shape sorter", "find the hole the {shape} fits and put it in",
     )
-    variations = SHAPES
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"shape": SHAPES[variation]}
+    argument = "shape"
+    choices = SHAPES
 
     @classmethod
     def objects_xml(cls) -> str:

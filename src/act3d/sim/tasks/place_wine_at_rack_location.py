@@ -20,7 +20,7 @@ import numpy as np
 from act3d.geometry import quat_to_matrix
 from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
-    Task,
+    ChoiceTask,
     grasp_yaw,
     pick_keyposes,
     place_keyposes,
@@ -75,18 +75,15 @@ def _rack_xml() -> str:
     )
 
 
-class PlaceWineAtRackLocation(Task):
+class PlaceWineAtRackLocation(ChoiceTask):
     name = "place_wine_at_rack_location"
     templates = (
         "put the wine bottle in the {location} of the rack", "place the wine on the {location} slot of the rack",
         "lay the bottle in the {location} part of the wine rack", "store the wine in the {location} of the rack",
         "pick up the bottle and rest it in the {location} section of the rack",
     )
-    variations = SLOTS
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"location": SLOTS[variation]}
+    argument = "location"
+    choices = SLOTS
 
     @classmethod
     def objects_xml(cls) -> str:

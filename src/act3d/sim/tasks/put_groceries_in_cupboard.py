@@ -48,7 +48,7 @@ from act3d.geometry import quat_to_matrix
 from act3d.sim.scene import ROBOT_BASE_IN_ROBOSUITE
 from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
-    Task,
+    ChoiceTask,
     fold_angle,
     pick_keyposes,
     place_keyposes,
@@ -168,17 +168,14 @@ def _cupboard_xml() -> str:
     return f'<body name="cupboard" pos="0 0 -1">{geoms}</body>'
 
 
-class PutGroceriesInCupboard(Task):
+class PutGroceriesInCupboard(ChoiceTask):
     name = "put_groceries_in_cupboard"
     templates = (
         "place the {item} in the cupboard", "pick up the {item} and put it inside the cupboard",
         "store the {item} in the cupboard", "move the {item} onto the cupboard shelf",
     )
-    variations = NAMES
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"item": NAMES[variation]}
+    argument = "item"
+    choices = NAMES
 
     @classmethod
     def objects_xml(cls) -> str:

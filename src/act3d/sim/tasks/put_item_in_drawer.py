@@ -11,7 +11,9 @@ Panda reaches it top-down over the opened drawer; the drawer is pulled ``PULL`` 
 depth), so that the block is dropped top-down into the part of the tray outside the cabinet, in
 front of the handle of the drawer above; the drawers have dry friction (``FRICTIONLOSS``), so that
 an opened drawer stays put when the gripper lets go or the block lands in it. The cabinet stands a
-little nearer the robot than open_drawer's, turned by up to RLBench's pi/8.
+little nearer the robot than open_drawer's, turned by up to RLBench's pi/8, and placed so that the
+drawer's axis is at least ``MIN_OFF_RADIAL`` off the line from the robot's base to the pulled-out
+handle (along that line, low and near the base, the hand cannot hold the handle).
 
 Keyposes (14): pre-grasp at the pull's end, grasp the handle (open, close), pull to the grasp point
 minus ``PULL`` along the drawer's inward axis (ignore_collisions), let go, back off along the
@@ -25,7 +27,7 @@ import numpy as np
 from act3d.geometry import quat_to_matrix
 from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
-    Task,
+    ChoiceTask,
     box_body,
     fold_angle,
     keypose,
@@ -47,6 +49,9 @@ from act3d.sim.tasks.open_drawer import (
 )
 
 ITEM_HALF = 0.02  # the block's half size, metres
+# radians: the least angle between the drawer's axis and the line from the robot's base to the pulled-out
+# handle (along that line, low and near the base, the Panda cannot point its hand)
+MIN_OFF_RADIAL = 0.25
 PULL = 0.18  # metres the drawer is pulled out (of its 0.2 m travel)
 FRICTIONLOSS = 2.0  # newtons of dry friction on a drawer's slide
 WALL_TOP = 0.03  # a tray's walls reach this far above the drawer's centre, metres
@@ -56,17 +61,15 @@ DROP_GAP = 0.01  # the block's bottom this far above the tray's floor when let g
 TOP_Z = 2 * HEIGHT + 0.005  # the cabinet's top above the table, metres
 
 
-class PutItemInDrawer(Task):
+class PutItemInDrawer(ChoiceTask):
     name = "put_item_in_drawer"
     templates = (
         "put the item in the {drawer} drawer", "put the block away in the {drawer} drawer",
         "open the {drawer} drawer and put the block inside it", "leave the block in the {drawer} drawer",
     )
-    variations = tuple(f"{n} drawer" for n in NAMES)
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"drawer": NAMES[variation]}
+    argument = "drawer"
+    choices = NAMES
+    noun = "drawer"
 
     @classmethod
     def objects_xml(cls) -> str:
@@ -75,9 +78,14 @@ class PutItemInDrawer(Task):
 
     def reset(self, scene, rng, variation):
         self.drawer = variation
-        pos = np.array([rng.uniform(0.74, 0.78), rng.uniform(-0.08, 0.08), TABLE_TOP_Z])
-        yaw = rng.uniform(-np.pi / 8, np.pi / 8)
-        scene.set_fixed_body("cabinet", pos, z_quat(yaw))
+        while True:  # redrawn until the pulled-out handle is reachable (MIN_OFF_RADIAL)
+            pos = np.array([rng.uniform(0.74, 0.78), rng.uniform(-0.08, 0.08), TABLE_TOP_Z])
+            yaw = rng.uniform(-np.pi / 8, np.pi / 8)
+            scene.set_fixed_body("cabinet", pos, z_quat(yaw))
+            scene.forward()
+            pulled = scene.data.geom(f"drawer{variation}_handle").xpos - PULL * np.array([np.cos(yaw), np.sin(yaw), 0])
+            if abs(fold_angle(yaw - np.arctan2(pulled[1], pulled[0]), 2 * np.pi)) >= MIN_OFF_RADIAL:
+                break
         local = np.array([rng.uniform(-0.085, -0.065), rng.uniform(-0.07, 0.07), TOP_Z + ITEM_HALF])
         item = pos + quat_to_matrix(z_quat(yaw)) @ local
         scene.set_free_body("item", item, z_quat(yaw + rng.uniform(-np.pi / 4, np.pi / 4)))

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from act3d.geometry import quat_to_matrix
-from act3d.sim.tasks.base import TABLE_TOP_Z, Task, keypose, pitched_quat, yaw_of, z_quat
+from act3d.sim.tasks.base import TABLE_TOP_Z, ChoiceTask, keypose, pitched_quat, yaw_of, z_quat
 
 SHELVES = ("bottom", "middle", "top")
 SHELF_TOP = (0.09, 0.2, 0.31)  # shelf surfaces above the table, metres
@@ -38,18 +38,16 @@ LIFT = 0.012  # the money is carried in and let go this high above the shelf (it
 IN_FRONT = 0.12  # the hand's path into the shelf starts this far in front of where it lets go
 
 
-class PutMoneyInSafe(Task):
+class PutMoneyInSafe(ChoiceTask):
     name = "put_money_in_safe"
     templates = (
         "put the money away in the safe on the {shelf} shelf",
         "leave the money on the {shelf} shelf of the safe",
         "place the stack of banknotes on the {shelf} shelf of the safe",
     )
-    variations = tuple(f"{s} shelf" for s in SHELVES)
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"shelf": SHELVES[variation]}
+    argument = "shelf"
+    choices = SHELVES
+    noun = "shelf"
 
     @classmethod
     def objects_xml(cls) -> str:

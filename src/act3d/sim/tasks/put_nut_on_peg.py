@@ -9,7 +9,7 @@ import numpy as np
 from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
     WORKSPACE,
-    Task,
+    ChoiceTask,
     grasp_yaw,
     keypose,
     rot_z,
@@ -61,15 +61,12 @@ def nut_xml(name: str, round_: bool, handle: bool = True, outer: float = OUTER, 
     return f'<body name="{name}" pos="0 0 -1"><freejoint/>{"".join(geoms)}</body>'
 
 
-class PutNutOnPeg(Task):
+class PutNutOnPeg(ChoiceTask):
     name = "put_nut_on_peg"
     templates = ("put the {nut} on its peg", "place the {nut} onto the matching peg", "fit the {nut} over its peg")
-    variations = NUTS
+    argument = "nut"
+    choices = NUTS
     expert_version = 2
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"nut": NUTS[variation]}
 
     @classmethod
     def objects_xml(cls) -> str:

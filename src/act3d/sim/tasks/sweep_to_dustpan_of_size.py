@@ -27,7 +27,7 @@ import numpy as np
 from act3d.geometry import quat_to_matrix
 from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
-    Task,
+    ChoiceTask,
     box_body,
     fold_angle,
     keypose,
@@ -112,7 +112,7 @@ def _dustpan_xml(size: str) -> str:
     return f'<body name="dustpan_{size}" pos="0 0 -1">{"".join(geoms)}</body>'
 
 
-class SweepToDustpanOfSize(Task):
+class SweepToDustpanOfSize(ChoiceTask):
     name = "sweep_to_dustpan_of_size"
     templates = (
         "sweep the dirt into the {size} dustpan",
@@ -120,11 +120,8 @@ class SweepToDustpanOfSize(Task):
         "pick up the broom and push the dirt into the {size} dustpan",
         "clear the dirt off the table into the {size} pan",
     )
-    variations = SIZES
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"size": SIZES[variation]}
+    argument = "size"
+    choices = SIZES
 
     @classmethod
     def objects_xml(cls) -> str:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from act3d.sim.tasks.base import TABLE_TOP_Z, Task, grasp_yaw, keypose, top_down_quat, z_quat
+from act3d.sim.tasks.base import TABLE_TOP_Z, ChoiceTask, grasp_yaw, keypose, top_down_quat, z_quat
 
 SIDES = ("left", "right")
 BASE = (0.04, 0.12, 0.02)  # half sizes of the tap's base
@@ -17,14 +17,11 @@ TURN = np.deg2rad(105.0)
 TURNED = np.pi / 2
 
 
-class TurnTap(Task):
+class TurnTap(ChoiceTask):
     name = "turn_tap"
     templates = ("turn the {side} tap", "rotate the {side} tap", "grasp the {side} tap and turn it")
-    variations = SIDES
-
-    @classmethod
-    def variation_args(cls, variation: int) -> dict:
-        return {"side": SIDES[variation]}
+    argument = "side"
+    choices = SIDES
 
     @classmethod
     def objects_xml(cls) -> str:
