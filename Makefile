@@ -33,7 +33,7 @@ lint: install
 	$(PY) -m ruff check src tests benchmarks
 
 test: lint
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=25
 
 quickstart: install
 	$(VENV)/bin/act3d quickstart
