@@ -20,7 +20,7 @@ from mink.solve_ik import build_ik
 
 from act3d.errors import Act3DError
 from act3d.geometry import quat_angle, quat_to_matrix, quat_xyzw_to_wxyz
-from act3d.sim.scene import ARM_JOINTS, FINGER_JOINTS, GRIP_SITE, HOME_QPOS, Scene, robot_model
+from act3d.sim.scene import ARM_JOINTS, FINGER_JOINTS, GRIP_SITE, HOME_QPOS, Scene, joint_ids, robot_model
 
 
 class PlanningError(Act3DError):
@@ -29,11 +29,6 @@ class PlanningError(Act3DError):
     def __init__(self, reason: str, detail: str = ""):
         super().__init__(f"{reason}: {detail}" if detail else reason)
         self.reason = reason
-
-
-def _joint_qpos(model: mujoco.MjModel, names) -> np.ndarray:
-    """qpos addresses of the named scalar joints."""
-    return model.jnt_qposadr[[model.joint(n).id for n in names]]
 
 
 @dataclass
@@ -89,11 +84,12 @@ class MotionPlanner:
         self._posture = mink.PostureTask(ik_model, cost=self.config.posture_cost)
         self._limits = [mink.ConfigurationLimit(ik_model)]
         self._ik_site = ik_model.site(GRIP_SITE).id
-        self._ik_arm = _joint_qpos(ik_model, ARM_JOINTS)
-        self._ik_fingers = _joint_qpos(ik_model, FINGER_JOINTS)
-        if ik_model.nq != len(self._ik_arm) + len(self._ik_fingers):
+        joints = joint_ids(ik_model, (*ARM_JOINTS, *FINGER_JOINTS))
+        self._ik_order = ik_model.jnt_qposadr[joints]  # qpos addresses: the arm's 7, then the fingers'
+        self._ik_arm, self._ik_fingers = self._ik_order[: len(ARM_JOINTS)], self._ik_order[len(ARM_JOINTS):]
+        if ik_model.nq != len(self._ik_order):
             raise RuntimeError(f"the robot model has {ik_model.nq} joint coordinates, expected the arm's and fingers'")
-        self._ik_range = ik_model.jnt_range[[ik_model.joint(n).id for n in (*ARM_JOINTS, *FINGER_JOINTS)]]
+        self._ik_range = ik_model.jnt_range[joints]
         self._robot = set(scene.robot_geoms.tolist())
         self._gripper = set(scene.gripper_geoms.tolist())
         self._held: tuple[int, np.ndarray] | None = None  # (free joint qpos address, T_hand_object)
@@ -112,8 +108,7 @@ class MotionPlanner:
         q[self._ik_arm] = q_seed
         q[self._ik_fingers] = sc.data.qpos[sc.finger_qpos]
         # MuJoCo's soft limits let joints (a pressed finger) sit a hair outside them
-        order = np.concatenate([self._ik_arm, self._ik_fingers])
-        q[order] = np.clip(q[order], *self._ik_range.T)
+        q[self._ik_order] = np.clip(q[self._ik_order], *self._ik_range.T)
         self._ik_conf.update(q)
         target = mink.SE3.from_rotation_and_translation(
             mink.SO3(quat_xyzw_to_wxyz(np.asarray(quat_xyzw, dtype=np.float64))), np.asarray(position, float)

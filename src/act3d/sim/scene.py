@@ -120,6 +120,7 @@ def robot_model() -> mujoco.MjModel:
 
 
 def _ids(model, kind, names) -> np.ndarray:
+    """Ids (n,) of the named objects of ``kind`` (a ``mujoco.mjtObj``); a missing name raises."""
     out = []
     for n in names:
         i = mujoco.mj_name2id(model, kind, n)
@@ -127,6 +128,11 @@ def _ids(model, kind, names) -> np.ndarray:
             raise ValueError(f"{n!r} not found in the model")
         out.append(i)
     return np.array(out)
+
+
+def joint_ids(model: mujoco.MjModel, names) -> np.ndarray:
+    """Ids (n,) of the named joints (index ``jnt_qposadr`` / ``jnt_range`` with them)."""
+    return _ids(model, mujoco.mjtObj.mjOBJ_JOINT, names)
 
 
 class Scene:
@@ -139,9 +145,8 @@ class Scene:
     def __init__(self, model: mujoco.MjModel):
         self.model = model
         self.data = mujoco.MjData(model)
-        J = mujoco.mjtObj.mjOBJ_JOINT
-        arm_joints = _ids(model, J, ARM_JOINTS)
-        finger_joints = _ids(model, J, FINGER_JOINTS)
+        arm_joints = joint_ids(model, ARM_JOINTS)
+        finger_joints = joint_ids(model, FINGER_JOINTS)
         self.arm_qpos = model.jnt_qposadr[arm_joints]
         self.arm_dof = model.jnt_dofadr[arm_joints]
         self.finger_qpos = model.jnt_qposadr[finger_joints]
