@@ -1,6 +1,6 @@
-"""Motion planning for the Panda: inverse kinematics (mink) on the grip site, a straight-line path
-first, otherwise OMPL's RRTConnect in 7-D joint space, both checked for collisions with MuJoCo on a
-scratch ``MjData``.
+"""Motion planning for the Panda: inverse kinematics on the grip site (:mod:`act3d.sim.ik`, mink's QP),
+a straight-line path first, otherwise OMPL's RRTConnect in 7-D joint space, both checked for
+collisions with MuJoCo on a scratch ``MjData``.
 
 Collision rule: a configuration is invalid when a robot geom (or an object held in the gripper)
 penetrates something by more than ``penetration_tol`` metres, except (a) contacts inside the gripper,
@@ -12,14 +12,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mink
 import mujoco
 import numpy as np
-import qpsolvers
-from mink.solve_ik import build_ik
 
 from act3d.errors import Act3DError
-from act3d.geometry import quat_angle, quat_to_matrix, quat_xyzw_to_wxyz
+from act3d.geometry import quat_angle
+from act3d.sim.ik import SiteIK
 from act3d.sim.scene import ARM_JOINTS, FINGER_JOINTS, GRIP_SITE, HOME_QPOS, Scene, joint_ids, robot_model
 
 
@@ -79,11 +77,8 @@ class MotionPlanner:
         # IK runs on the robot alone (the scene without its objects): the objects' joints only added
         # decoupled, motionless variables to every QP, and most of its cost
         ik_model = robot_model()
-        self._ik_conf = mink.Configuration(ik_model)
-        self._frame_task = mink.FrameTask(GRIP_SITE, "site", position_cost=1.0, orientation_cost=0.5)
-        self._posture = mink.PostureTask(ik_model, cost=self.config.posture_cost)
-        self._limits = [mink.ConfigurationLimit(ik_model)]
-        self._ik_site = ik_model.site(GRIP_SITE).id
+        self._ik = SiteIK(ik_model, GRIP_SITE, position_cost=1.0, orientation_cost=0.5,
+                          posture_cost=self.config.posture_cost, damping=1e-4)
         joints = joint_ids(ik_model, (*ARM_JOINTS, *FINGER_JOINTS))
         self._ik_order = ik_model.jnt_qposadr[joints]  # qpos addresses: the arm's 7, then the fingers'
         self._ik_arm, self._ik_fingers = self._ik_order[: len(ARM_JOINTS)], self._ik_order[len(ARM_JOINTS):]
@@ -109,33 +104,12 @@ class MotionPlanner:
         q[self._ik_fingers] = sc.data.qpos[sc.finger_qpos]
         # MuJoCo's soft limits let joints (a pressed finger) sit a hair outside them
         q[self._ik_order] = np.clip(q[self._ik_order], *self._ik_range.T)
-        self._ik_conf.update(q)
-        target = mink.SE3.from_rotation_and_translation(
-            mink.SO3(quat_xyzw_to_wxyz(np.asarray(quat_xyzw, dtype=np.float64))), np.asarray(position, float)
-        )
-        self._frame_task.set_target(target)
-        self._posture.set_target(q)
-        R_target = quat_to_matrix(quat_xyzw)
-        for _ in range(cfg.ik_iterations):
-            # mink.solve_ik without its per-call joint-limit check (a warning only, and a tenth of the
-            # IK's time); dt = 1, so the QP's solution is the velocity
-            problem = build_ik(self._ik_conf, [self._frame_task, self._posture], 1.0, 1e-4, self._limits)
-            try:
-                vel = qpsolvers.solve_problem(problem, solver="quadprog").x
-            except ValueError:  # infeasible QP (a seed outside the limits)
-                return None
-            if vel is None:
-                return None
-            self._ik_conf.integrate_inplace(vel, 1.0)
-            d = self._ik_conf.data
-            pos_err = np.linalg.norm(d.site_xpos[self._ik_site] - position)
-            R = d.site_xmat[self._ik_site].reshape(3, 3)
-            rot_err = np.arccos(np.clip((np.trace(R_target.T @ R) - 1) / 2, -1, 1))
-            if pos_err < cfg.ik_position_tol and rot_err < cfg.ik_rotation_tol:
-                qa = self._ik_conf.q[self._ik_arm].copy()
-                lo, hi = sc.arm_limits[:, 0] + cfg.limit_margin / 2, sc.arm_limits[:, 1] - cfg.limit_margin / 2
-                return qa if np.all(qa >= lo) and np.all(qa <= hi) else None
-        return None
+        qa = self._ik.solve(q, position, quat_xyzw, cfg.ik_iterations, cfg.ik_position_tol, cfg.ik_rotation_tol)
+        if qa is None:
+            return None
+        qa = qa[self._ik_arm]
+        lo, hi = sc.arm_limits[:, 0] + cfg.limit_margin / 2, sc.arm_limits[:, 1] - cfg.limit_margin / 2
+        return qa if np.all(qa >= lo) and np.all(qa <= hi) else None
 
     def ik_candidates(self, position, quat_xyzw, q_current) -> list[np.ndarray]:
         """IK solutions from the current configuration, home and random seeds (a second, larger
