@@ -59,9 +59,9 @@ def test_the_qp_is_minks_qp():
     rng = np.random.default_rng(0)
     for _ in range(20):
         q, q_posture, position, quat = _random_problem(rng, model)
-        problem = build_ik(*_mink_problem(model, q, q_posture, position, quat)[:2], 1.0, 1e-4,
-                           _mink_problem(model, q, q_posture, position, quat)[2])
-        ik._update(q)
+        conf, tasks, limits = _mink_problem(model, q, q_posture, position, quat)
+        problem = build_ik(conf, tasks, 1.0, 1e-4, limits)
+        ik.set_configuration(q)
         H, c, C, b = ik.qp(q, position, quat_xyzw_to_wxyz(quat), q_posture)
         np.testing.assert_allclose(H, problem.P, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(c, problem.q, rtol=1e-9, atol=1e-12)
@@ -76,7 +76,7 @@ def test_solutions_match_minks_iterations():
     rng = np.random.default_rng(1)
     lo, hi = model.jnt_range.T
     home = np.concatenate([HOME_QPOS, [0.02, -0.02]]).clip(lo, hi)  # arm, then fingers
-    ik._update(home)
+    ik.set_configuration(home)
     start = ik.site_pose()[0].copy()
     converged = 0
     for i in range(10):
@@ -90,7 +90,7 @@ def test_solutions_match_minks_iterations():
         if ours is not None:
             converged += 1
             np.testing.assert_allclose(ours, ref, atol=1e-6)
-            ik._update(ours)
+            ik.set_configuration(ours)
             assert np.linalg.norm(ik.site_pose()[0] - position) < 1e-3
     assert converged >= 3  # the comparison covers converged solutions, not only failures
 

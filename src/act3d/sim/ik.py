@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from quadprog import solve_qp
 
-from act3d.geometry import quat_to_matrix
+from act3d.geometry import quat_to_matrix, quat_xyzw_to_wxyz
 
 _EPS = np.finfo(np.float64).eps
 _CONJUGATE = np.array([1.0, -1.0, -1.0, -1.0])
@@ -109,7 +109,7 @@ class SiteIK:
                  posture_cost: float = 1e-3, damping: float = 1e-4, limit_gain: float = 0.95):
         bad = [j for j in range(model.njnt) if model.jnt_type[j] not in (mujoco.mjtJoint.mjJNT_HINGE,
                                                                          mujoco.mjtJoint.mjJNT_SLIDE)]
-        if bad or model.nq != model.nv:
+        if bad:
             raise ValueError(f"SiteIK needs hinge and slide joints only; joints {bad} are not")
         self.model = model
         self.data = mujoco.MjData(model)
@@ -132,7 +132,8 @@ class SiteIK:
         self._jacr = np.zeros((3, n))
         self._quat = np.zeros(4)
 
-    def _update(self, q: np.ndarray) -> None:
+    def set_configuration(self, q: np.ndarray) -> None:
+        """Forward kinematics at q (nq,): the site's pose and Jacobian follow."""
         self.data.qpos[:] = q
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)
@@ -142,7 +143,7 @@ class SiteIK:
         return self.data.site_xpos[self.site], self.data.site_xmat[self.site].reshape(3, 3)
 
     def qp(self, q: np.ndarray, position: np.ndarray, target_wxyz: np.ndarray, q_posture: np.ndarray):
-        """The QP at configuration q (nv,) (already passed to :meth:`_update`), in quadprog's form:
+        """The QP at configuration q (nv,) (already passed to :meth:`set_configuration`), in quadprog's form:
         minimise 1/2 dq^T H dq + c^T dq subject to C^T dq >= b. Returns (H (nv, nv), c (nv,), C, b)."""
         p, R = self.site_pose()
         mujoco.mju_mat2Quat(self._quat, R.ravel())
@@ -166,11 +167,11 @@ class SiteIK:
         ``q0``; None when not converged in ``iterations`` steps."""
         position = np.asarray(position, dtype=np.float64)
         quat_xyzw = np.asarray(quat_xyzw, dtype=np.float64)
-        target_wxyz = np.concatenate([quat_xyzw[3:], quat_xyzw[:3]])
+        target_wxyz = quat_xyzw_to_wxyz(quat_xyzw)
         R_target = quat_to_matrix(quat_xyzw)
         q = np.array(q0, dtype=np.float64)
         q_posture = q.copy()
-        self._update(q)
+        self.set_configuration(q)
         for _ in range(iterations):
             H, c, C, b = self.qp(q, position, target_wxyz, q_posture)
             try:
@@ -178,7 +179,7 @@ class SiteIK:
             except ValueError:  # inconsistent constraints: the start lies outside the limits
                 return None
             q = q + dq
-            self._update(q)
+            self.set_configuration(q)
             p, R = self.site_pose()
             pos_err = np.linalg.norm(p - position)
             rot_err = np.arccos(np.clip((np.trace(R_target.T @ R) - 1) / 2, -1, 1))
