@@ -145,8 +145,12 @@ def _ray_jobs(jobs: list, fn: Callable, config: EnvConfig, desc: str, address: s
     try:
         yield from progress_bar((_ray_result(ray, ref) for ref in refs), total=len(refs), desc=desc, unit="ep")
     except BaseException:  # an error, Ctrl-C or a consumer that stopped early: nothing is left running
-        for ref in refs:
-            ray.cancel(ref, force=True)  # (a finished task is not touched)
+        # only unfinished tasks, and without force: Ray 2.61 aborts the driver process ("Tried to complete
+        # task that was not pending") when a force-cancel meets a task's reply in flight (seen in this
+        # project's test suite); a plain cancel drops queued tasks and interrupts running ones in Python
+        _, unfinished = ray.wait(refs, num_returns=len(refs), timeout=0)
+        for ref in unfinished:
+            ray.cancel(ref)
         raise
 
 
