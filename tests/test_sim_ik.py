@@ -62,7 +62,7 @@ def test_the_qp_is_minks_qp():
         conf, tasks, limits = _mink_problem(model, q, q_posture, position, quat)
         problem = build_ik(conf, tasks, 1.0, 1e-4, limits)
         ik.set_configuration(q)
-        H, c, C, b = ik.qp(q, position, quat_xyzw_to_wxyz(quat), q_posture)
+        H, c, C, b = ik.qp(position, quat_xyzw_to_wxyz(quat), q_posture)
         np.testing.assert_allclose(H, problem.P, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(c, problem.q, rtol=1e-9, atol=1e-12)
         # mink: G dq <= h; quadprog's form here: C^T dq >= b

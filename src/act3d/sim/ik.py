@@ -142,9 +142,10 @@ class SiteIK:
         """Position (3,) and rotation matrix (3, 3) of the site at the last configuration."""
         return self.data.site_xpos[self.site], self.data.site_xmat[self.site].reshape(3, 3)
 
-    def qp(self, q: np.ndarray, position: np.ndarray, target_wxyz: np.ndarray, q_posture: np.ndarray):
-        """The QP at configuration q (nv,) (already passed to :meth:`set_configuration`), in quadprog's form:
+    def qp(self, position: np.ndarray, target_wxyz: np.ndarray, q_posture: np.ndarray):
+        """The QP at the configuration last given to :meth:`set_configuration`, in quadprog's form:
         minimise 1/2 dq^T H dq + c^T dq subject to C^T dq >= b. Returns (H (nv, nv), c (nv,), C, b)."""
+        q = self.data.qpos
         p, R = self.site_pose()
         mujoco.mju_mat2Quat(self._quat, R.ravel())
         err_quat = np.zeros(4)
@@ -163,17 +164,20 @@ class SiteIK:
     def solve(self, q0: np.ndarray, position: np.ndarray, quat_xyzw: np.ndarray, iterations: int,
               position_tol: float, rotation_tol: float) -> np.ndarray | None:
         """Configuration (nq,) putting the site within ``position_tol`` metres and ``rotation_tol``
-        radians of the pose (position (3,), quaternion (4,) xyzw), from ``q0`` (nq,) with posture target
-        ``q0``; None when not converged in ``iterations`` steps."""
+        radians of the pose (position (3,), quaternion (4,) xyzw), from ``q0`` (nq,) clipped to the joint
+        limits, which is also the posture target; None when not converged in ``iterations`` steps."""
         position = np.asarray(position, dtype=np.float64)
         quat_xyzw = np.asarray(quat_xyzw, dtype=np.float64)
         target_wxyz = quat_xyzw_to_wxyz(quat_xyzw)
         R_target = quat_to_matrix(quat_xyzw)
         q = np.array(q0, dtype=np.float64)
+        # MuJoCo's soft limits let a joint (a pressed finger) sit a hair outside them; the QP's limit
+        # constraints would then be infeasible
+        q[self._limited_qpos] = np.clip(q[self._limited_qpos], self._lower, self._upper)
         q_posture = q.copy()
         self.set_configuration(q)
         for _ in range(iterations):
-            H, c, C, b = self.qp(q, position, target_wxyz, q_posture)
+            H, c, C, b = self.qp(position, target_wxyz, q_posture)
             try:
                 dq = solve_qp(H, -c, C, b, 0)[0]
             except ValueError:  # inconsistent constraints: the start lies outside the limits

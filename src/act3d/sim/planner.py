@@ -79,12 +79,10 @@ class MotionPlanner:
         ik_model = robot_model()
         self._ik = SiteIK(ik_model, GRIP_SITE, position_cost=1.0, orientation_cost=0.5,
                           posture_cost=self.config.posture_cost, damping=1e-4)
-        joints = joint_ids(ik_model, (*ARM_JOINTS, *FINGER_JOINTS))
-        self._ik_order = ik_model.jnt_qposadr[joints]  # qpos addresses: the arm's 7, then the fingers'
-        self._ik_arm, self._ik_fingers = self._ik_order[: len(ARM_JOINTS)], self._ik_order[len(ARM_JOINTS):]
-        if ik_model.nq != len(self._ik_order):
+        order = ik_model.jnt_qposadr[joint_ids(ik_model, (*ARM_JOINTS, *FINGER_JOINTS))]  # arm's 7, fingers'
+        self._ik_arm, self._ik_fingers = order[: len(ARM_JOINTS)], order[len(ARM_JOINTS):]
+        if ik_model.nq != len(order):
             raise RuntimeError(f"the robot model has {ik_model.nq} joint coordinates, expected the arm's and fingers'")
-        self._ik_range = ik_model.jnt_range[joints]
         self._robot = set(scene.robot_geoms.tolist())
         self._gripper = set(scene.gripper_geoms.tolist())
         self._held: tuple[int, np.ndarray] | None = None  # (free joint qpos address, T_hand_object)
@@ -102,8 +100,6 @@ class MotionPlanner:
         q = np.empty(len(self._ik_arm) + len(self._ik_fingers))
         q[self._ik_arm] = q_seed
         q[self._ik_fingers] = sc.data.qpos[sc.finger_qpos]
-        # MuJoCo's soft limits let joints (a pressed finger) sit a hair outside them
-        q[self._ik_order] = np.clip(q[self._ik_order], *self._ik_range.T)
         qa = self._ik.solve(q, position, quat_xyzw, cfg.ik_iterations, cfg.ik_position_tol, cfg.ik_rotation_tol)
         if qa is None:
             return None
