@@ -17,7 +17,8 @@ def _run(args) -> int:
     tasks = parse_tasks(args.tasks)  # each task once, in the order given
     command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None
     result = benchmark(args.out, tasks, args.demos, args.config, args.set, args.episodes, args.runs, args.workers,
-                       args.seed, args.max_keyposes, command=command, procs=args.procs, ray_address=args.ray)
+                       args.seed, args.max_keyposes, command=command, procs=args.procs, ray_address=args.ray,
+                       render_quality=args.render_quality)
     print((Path(args.out) / "report.md").read_text())
     print(f"total {format_duration(result['seconds']['total'])}; report: {Path(args.out) / 'report.md'}")
     return 0
@@ -39,4 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--ray", default=None, metavar="ADDRESS", help=RAY_HELP + "; training is unchanged")
     p.add_argument("--procs", type=int, default=1, help="training processes (act3d train --procs; optim.batch_size "
                                                         "is per process; default 1)")
+    p.add_argument("--render-quality", default="full", choices=("full", "fast"),
+                   help="renderer preset of the demos and the evaluation (act3d sim demos --render-quality; "
+                        "default full)")
     p.set_defaults(func=_run)

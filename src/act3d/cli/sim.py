@@ -14,10 +14,13 @@ RAY_HELP = ("episodes as Ray tasks on a cluster: 'auto' (the running one), 'loca
 
 def _env_config(args):
     from act3d.sim.env import EnvConfig
+    from act3d.sim.render_quality import render_quality
 
     if args.image_size < 16:
         raise ConfigError(f"--image-size must be >= 16, got {args.image_size}")
-    return EnvConfig(image_size=args.image_size, camera_noise=getattr(args, "camera_noise", 0.0))
+    render_quality(args.render_quality, "--render-quality")
+    return EnvConfig(image_size=args.image_size, camera_noise=getattr(args, "camera_noise", 0.0),
+                     render_quality=args.render_quality)
 
 
 def _list(args) -> int:
@@ -111,6 +114,10 @@ def register(subparsers) -> None:
         q.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
         q.add_argument("--ray", default=None, metavar="ADDRESS", help=RAY_HELP)
         q.add_argument("--image-size", type=int, default=128, help="square camera resolution (default 128)")
+        q.add_argument("--render-quality", default="full", choices=("full", "fast"),
+                       help="renderer preset: 'full' (robosuite's scene as shipped; every earlier demo) or 'fast' "
+                            "(no reflection or anti-aliasing, decimated arm meshes: about 6x cheaper frames); "
+                            "a policy must be evaluated with its training demos' preset (default full)")
 
     d = sub.add_parser("demos", help="record expert demonstrations into an HDF5 file")
     common(d, "episodes per task (default 10); failed expert episodes are discarded and counted")

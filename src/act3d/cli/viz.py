@@ -46,8 +46,10 @@ def _sim_observation(policy, task: str, seed: int, variation: int | None):
     expert's first keypose as the ground truth."""
     from act3d.sim.env import EnvConfig, SimEnv
     from act3d.sim.experts import ExpertPolicy
+    from act3d.sim.render_quality import checkpoint_render_quality
 
-    env = SimEnv(task, EnvConfig(image_size=policy.image_size[0]))
+    quality = checkpoint_render_quality(policy.model.config.extra)
+    env = SimEnv(task, EnvConfig(image_size=policy.image_size[0], render_quality=quality))
     try:
         observation = env.reset(seed, variation)
         truth = ExpertPolicy(env).predict(observation)

@@ -13,6 +13,7 @@ from act3d.sim.cameras import DEFAULT_CAMERAS, CameraRenderer, CameraSpec, pertu
 from act3d.sim.controller import ControlConfig
 from act3d.sim.executor import ExecutionResult, KeyposeExecutor
 from act3d.sim.planner import PlannerConfig
+from act3d.sim.render_quality import DEFAULT_RENDER_QUALITY
 from act3d.sim.scene import Scene, build_model
 from act3d.sim.tasks import get_task
 from act3d.types import Keypose, Observation
@@ -25,9 +26,11 @@ EVAL_SEED_OFFSET = 1_000_000
 class EnvConfig:
     """image_size: square render resolution in pixels (128 on CPU, 256 as in the paper).
     camera_noise: std (metres) of a random per-episode offset of the fixed cameras' positions
-    (0 = calibrated default viewpoints); their look-at targets move by half of it."""
+    (0 = calibrated default viewpoints); their look-at targets move by half of it.
+    render_quality: a :mod:`act3d.sim.render_quality` preset (``full`` or ``fast``)."""
 
     image_size: int = 128
+    render_quality: str = DEFAULT_RENDER_QUALITY
     cameras: tuple[CameraSpec, ...] = DEFAULT_CAMERAS
     camera_noise: float = 0.0
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -45,7 +48,8 @@ class SimEnv:
         self.config = config or EnvConfig()
         self.task = get_task(task)()
         self.task_name = task
-        self.scene = Scene(build_model(self.task.objects_xml(), self.config.cameras))
+        self.scene = Scene(build_model(self.task.objects_xml(), self.config.cameras,
+                                       quality=self.config.render_quality))
         self.executor = KeyposeExecutor(self.scene, self.config.planner, self.config.control)
         self.executor.on_step = self._on_step
         self.step_listeners: list[Callable[[SimEnv], None]] = []

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from act3d.data.keyposes import detect_keyposes, motion_span
-from act3d.data.schema import CameraFrames, Demo
+from act3d.data.schema import SIM_RENDER_QUALITY_BEFORE_PRESETS, SIM_SOURCE, CameraFrames, Demo
 from act3d.errors import ConfigError
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig, SimEnv
 from act3d.sim.tasks import get_task
@@ -118,9 +118,10 @@ def record_episode(env: SimEnv, seed: int, variation: int | None = None, render:
         ignore_collisions=np.array(traj.ignore_collisions, dtype=np.float32), frame_indices=frames,
         cameras=cameras, keypose_indices=keyposes,
         metadata={
-            "source": "act3d.sim", "seed": int(seed), "expert_keyposes": len(plan),
+            "source": SIM_SOURCE, "seed": int(seed), "expert_keyposes": len(plan),
             "expert_version": env.task.expert_version,
             "control_dt": env.config.control.control_dt, "image_size": env.config.image_size,
+            "render_quality": env.config.render_quality,
             "note": "one gripper actuation is recorded as one control step",
         },
     )
@@ -143,6 +144,26 @@ def episode_jobs(tasks: list[str], episodes: int, seed: int, render: bool = True
     return [(t, seed + i, i % len(get_task(t).variations), render) for t in tasks for i in range(episodes)]
 
 
+def check_render_quality_matches(out: str, quality: str) -> None:
+    """Refuse (ConfigError) to append demos rendered with ``quality`` to the demo file ``out`` when its
+    simulator demos were rendered with another preset: a model trains on one render quality. The file
+    is only read."""
+    from pathlib import Path
+
+    from act3d.data.store import DemoReader
+
+    if not Path(out).exists():
+        return
+    with DemoReader(out) as reader:
+        for view in reader:
+            if view.metadata.get("source") == SIM_SOURCE:
+                held = view.metadata.get("render_quality", SIM_RENDER_QUALITY_BEFORE_PRESETS)
+                if held != quality:
+                    raise ConfigError(f"render_quality={quality!r}: {out} holds demos rendered with {held!r} "
+                                      f"({view.where}); record them into another file")
+                return
+
+
 def record_demos(
     tasks: list[str], episodes: int, out: str, seed: int = 0, workers: int = 1, config: EnvConfig | None = None,
     ray_address: str | None = None,
@@ -158,6 +179,7 @@ def record_demos(
     if seed < 0 or seed + episodes > EVAL_SEED_OFFSET:
         raise ConfigError(f"training seeds must lie in [0, {EVAL_SEED_OFFSET}); got seed={seed}, episodes={episodes}")
     config = config or EnvConfig()
+    check_render_quality_matches(out, config.render_quality)
     stats = {t: {"attempted": 0, "succeeded": 0, "failures": {}, "keypose_mismatches": 0} for t in tasks}
     with DemoWriter(out) as writer:
         jobs = episode_jobs(tasks, episodes, seed)

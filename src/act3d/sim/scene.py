@@ -15,6 +15,7 @@ import numpy as np
 
 from act3d.geometry import quat_wxyz_to_xyzw
 from act3d.sim.cameras import DEFAULT_CAMERAS, CameraSpec, camera_xml
+from act3d.sim.render_quality import DEFAULT_RENDER_QUALITY, apply_to_model, decimate_visual_meshes, render_quality
 
 ARM_JOINTS = tuple(f"robot0_joint{i}" for i in range(1, 8))
 ARM_ACTUATORS = tuple(f"robot0_torq_j{i}" for i in range(1, 8))
@@ -65,12 +66,17 @@ def _robosuite_world_xml() -> str:
 
 
 def build_model(
-    objects_xml: str = "", cameras: tuple[CameraSpec, ...] = DEFAULT_CAMERAS, max_render_size: int = 512
+    objects_xml: str = "", cameras: tuple[CameraSpec, ...] = DEFAULT_CAMERAS, max_render_size: int = 512,
+    quality: str = DEFAULT_RENDER_QUALITY,
 ) -> mujoco.MjModel:
     """Compile the scene with ``objects_xml``: ``<body>`` elements (world coordinates) go into the
     worldbody, anything else (e.g. a ``<contact>`` block of exclusions) at the top level. Cameras
-    follow ``cameras``; ``max_render_size`` sizes the offscreen framebuffer (pixels)."""
+    follow ``cameras``; ``max_render_size`` sizes the offscreen framebuffer (pixels); ``quality``
+    names a :mod:`act3d.sim.render_quality` preset (it changes only what is drawn, never the physics)."""
+    preset = render_quality(quality)
     root = ET.fromstring(_robosuite_world_xml())
+    if preset.mesh_face_fraction is not None:
+        decimate_visual_meshes(root, preset.mesh_face_fraction)
     worldbody = root.find("worldbody")
     shifted = ET.Element("body", name="robosuite_frame", pos=" ".join(str(-v) for v in ROBOT_BASE_IN_ROBOSUITE))
     for child in list(worldbody):
@@ -103,6 +109,7 @@ def build_model(
     # wrist which a joint controller would have to fight. No air here.
     model.opt.density = 0.0
     model.opt.viscosity = 0.0
+    apply_to_model(model, preset)
     # robosuite draws its robot's collision meshes in group 0; task objects live there too (only
     # group 0 carries inertia), so move the robot's collision geoms to a hidden group.
     for g in range(model.ngeom):

@@ -13,6 +13,7 @@ import torch
 from act3d.data.augment import AugmentConfig
 from act3d.data.bounds import WorkspaceBounds, compute_bounds
 from act3d.data.dataset import KeyposeDataset
+from act3d.data.schema import SIM_RENDER_QUALITY_BEFORE_PRESETS, SIM_SOURCE
 from act3d.data.store import DemoReader
 from act3d.model import Act3D, Act3DInputs, Targets
 from act3d.train.config import ConfigError, TrainConfig
@@ -70,6 +71,21 @@ def _check_bounds(config: TrainConfig, readers: list[DemoReader]) -> WorkspaceBo
     return WorkspaceBounds(lower, upper)
 
 
+def _render_quality(readers: list[DemoReader]) -> str | None:
+    """The simulator's render preset of the simulator-recorded demos among ``readers`` (``None`` if
+    there are none). An evaluation renders with one preset, so demos of two presets raise ConfigError."""
+    seen: dict[str, str] = {}  # preset -> the first demo that has it
+    for reader in readers:
+        for view in reader:
+            if view.metadata.get("source") == SIM_SOURCE:
+                seen.setdefault(view.metadata.get("render_quality", SIM_RENDER_QUALITY_BEFORE_PRESETS), view.where)
+    if len(seen) > 1:
+        raise ConfigError("data.paths: the simulator demos were rendered with different render qualities ("
+                          + "; ".join(f"{q!r}: {where}" for q, where in seen.items())
+                          + "); train on demos of one render quality (act3d sim demos --render-quality)")
+    return next(iter(seen), None)
+
+
 def _held_out(global_demo: int, fraction: float) -> bool:
     """Every 1/fraction-th demo (by index over all training files) is held out."""
     return math.floor((global_demo + 1) * fraction) > math.floor(global_demo * fraction)
@@ -77,8 +93,9 @@ def _held_out(global_demo: int, fraction: float) -> bool:
 
 def prepare_data(config: TrainConfig) -> TrainData:
     """Check the data against ``config`` (raising :class:`ConfigError` naming the field), resolve the
-    workspace bounds into ``config.model`` (and cameras, image size into ``model.extra``), build the
-    datasets and the deterministic train / validation split. Mutates ``config``."""
+    workspace bounds into ``config.model`` (and cameras, image size and the simulator demos' render
+    quality into ``model.extra``), build the datasets and the deterministic train / validation split.
+    Mutates ``config``."""
     config.validate()
     d, m = config.data, config.model
     if not d.paths:
@@ -92,6 +109,9 @@ def prepare_data(config: TrainConfig) -> TrainData:
         bounds = _check_bounds(config, readers)
     m.validate()
     m.extra.update(cameras=list(d.cameras), image_size=list(d.image_size), workspace_bounds=bounds.to_dict())
+    quality = _render_quality(readers + val_readers)
+    if quality is not None:
+        m.extra["render_quality"] = quality
     augment = None
     if d.augment:
         center = tuple(float(v) for v in bounds.center) if d.max_yaw > 0 else None

@@ -19,7 +19,10 @@ import time
 from pathlib import Path
 
 from act3d.atomic import write_text
+from act3d.data.schema import SIM_RENDER_QUALITY_BEFORE_PRESETS
 from act3d.errors import ConfigError
+from act3d.sim.render_quality import DEFAULT_RENDER_QUALITY
+from act3d.sim.render_quality import render_quality as check_render_quality
 
 DEMO_FILE, DEMO_RECORD = "demos.hdf5", "demos.json"
 
@@ -54,6 +57,7 @@ def demo_counts(path: Path) -> dict[str, int]:
 
 def prepare_demos(
     folder: Path, tasks: list[str], demos: int, image_size: int, workers: int, ray_address: str | None = None,
+    render_quality: str = DEFAULT_RENDER_QUALITY,
 ) -> dict:
     """Record the demos into ``folder/demos.hdf5`` (in ``workers`` processes, or as Ray tasks on the
     cluster at ``ray_address``) or reuse them (see the module docstring).
@@ -64,17 +68,21 @@ def prepare_demos(
 
     path, record_path = folder / DEMO_FILE, folder / DEMO_RECORD
     wanted = {"tasks": sorted(tasks), "demos": demos, "seed": 0, "image_size": image_size,
+              "render_quality": render_quality,
               "expert_versions": {t: get_task(t).expert_version for t in sorted(tasks)}}
     if path.exists():
         record = json.loads(record_path.read_text()) if record_path.exists() else None
         if record is None:
             raise ConfigError(f"--out: {path} was not recorded by a finished `act3d benchmark` (no {DEMO_RECORD}); "
                              "remove it or choose another --out")
-        asked = {k: record.get(k) for k in wanted}
+        # a record written before presets existed holds demos rendered with the then only renderer
+        asked = {k: record.get(k, SIM_RENDER_QUALITY_BEFORE_PRESETS if k == "render_quality" else None)
+                 for k in wanted}
         if asked != wanted:
             diff = ", ".join(f"{k} {asked[k]} (asked {wanted[k]})" for k in wanted if asked[k] != wanted[k])
             raise ConfigError(f"--out: {path} holds other demos: {diff}; remove it or choose another --out "
-                             "(--tasks, --demos, the config's image size and the tasks' expert versions must match)")
+                             "(--tasks, --demos, --render-quality, the config's image size and the tasks' expert "
+                             "versions must match)")
         counts = demo_counts(path)
         if counts != record["counts"]:
             raise ConfigError(f"--out: {path} holds {counts}, but {DEMO_RECORD} recorded {record['counts']}; "
@@ -82,8 +90,8 @@ def prepare_demos(
         return {"path": str(path), "reused": True, "counts": counts, "record": None}
     partial = folder / "demos.partial.hdf5"
     partial.unlink(missing_ok=True)  # an interrupted recording of ours
-    stats = record_demos(tasks, demos, str(partial), seed=0, workers=workers, config=EnvConfig(image_size=image_size),
-                         ray_address=ray_address)
+    config = EnvConfig(image_size=image_size, render_quality=render_quality)
+    stats = record_demos(tasks, demos, str(partial), seed=0, workers=workers, config=config, ray_address=ray_address)
     counts = demo_counts(partial)
     missing = [t for t in tasks if counts.get(t, 0) == 0]
     if missing:
@@ -102,11 +110,13 @@ def benchmark(
     out: str | Path, tasks: list[str], demos: int = 100, config: str = "cpu-quickstart",
     overrides: list[str] | None = None, episodes: int = 25, runs: int = 3, workers: int = 2, seed: int = 0,
     max_keyposes: int = 25, command: str | None = None, procs: int = 1, ray_address: str | None = None,
+    render_quality: str = DEFAULT_RENDER_QUALITY,
 ) -> dict:
     """Demos -> training -> evaluation -> report (see the module docstring). Returns what
     ``benchmark.json`` holds: ``settings``, ``seconds`` per phase, ``demos``, ``checkpoint``, ``summary``.
     ``ray_address``: record and evaluate the episodes as Ray tasks there (:func:`act3d.sim.workers.run_jobs`)
-    instead of in ``workers`` local processes; training is unchanged."""
+    instead of in ``workers`` local processes; training is unchanged. ``render_quality``: the demos' renderer
+    preset (:mod:`act3d.sim.render_quality`); the evaluation renders with the checkpoint's, which is the same."""
     from act3d.train.checkpoint import latest_checkpoint
     from act3d.train.config import load_train_config
     from act3d.train.local_processes import train_in_processes
@@ -116,6 +126,7 @@ def benchmark(
                         ("--max-keyposes", max_keyposes), ("--procs", procs)):
         _check(name, value)
     _check("--seed", seed, 0)
+    check_render_quality(render_quality, "--render-quality")
     if not tasks:
         raise ConfigError("--tasks: no task given")
     out = Path(out)
@@ -133,13 +144,13 @@ def benchmark(
     out.mkdir(parents=True, exist_ok=True)
     settings = {"command": command, "tasks": tasks, "demos": demos, "config": config, "overrides": overrides,
                 "episodes": episodes, "runs": runs, "workers": workers, "seed": seed, "max_keyposes": max_keyposes,
-                "procs": procs, "ray": ray_address,
+                "procs": procs, "ray": ray_address, "render_quality": render_quality,
                 "optim.steps": train_config.optim.steps, "image_size": train_config.data.image_size[0]}
     seconds: dict[str, float] = {}
     begin = time.time()
 
     start = _phase(1, f"demos: {demos} expert episodes per task for {len(tasks)} task(s) -> {out / DEMO_FILE}")
-    demo_info = prepare_demos(out, tasks, demos, train_config.data.image_size[0], workers, ray_address)
+    demo_info = prepare_demos(out, tasks, demos, train_config.data.image_size[0], workers, ray_address, render_quality)
     print(f"      {'reused' if demo_info['reused'] else 'recorded'}: {demo_info['counts']}", flush=True)
     seconds["demos"] = _done(1, start)
 
@@ -183,7 +194,7 @@ def markdown_report(result: dict) -> str:
         f"{', '.join(f'{k} {v}' for k, v in sorted(demos['counts'].items()))}) |",
         f"| training config | {s['config']}{overrides} |",
         f"| training steps | {result['train_step']} (checkpoint `{result['checkpoint']}`) |",
-        f"| image size | {s['image_size']} px |",
+        f"| image size, render quality | {s['image_size']} px, {s.get('render_quality', 'full')} |",
         f"| evaluation | {s['runs']} run(s) x {s['episodes']} episodes per task, seed {s['seed']}, "
         f"at most {s['max_keyposes']} keyposes, early stop on repeated keyposes {early}, "
         f"{runner} |", "",

@@ -177,6 +177,7 @@ def evaluate_checkpoint(
     from act3d.model import Act3DConfig
     from act3d.sim.env import EnvConfig
     from act3d.sim.evaluate import evaluate
+    from act3d.sim.render_quality import checkpoint_render_quality
     from act3d.viz.project import keypose_video_frame
 
     if runs < 1:
@@ -185,7 +186,8 @@ def evaluate_checkpoint(
     path = resolve_pretrained_model(checkpoint)
     model_config = Act3DConfig.load(path / "config.json")
     size = image_size or int(model_config.extra.get("image_size", [128])[0])
-    config = EnvConfig(image_size=size, camera_noise=camera_noise)
+    quality = checkpoint_render_quality(model_config.extra)
+    config = EnvConfig(image_size=size, camera_noise=camera_noise, render_quality=quality)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results, start = [], time.time()
@@ -206,13 +208,15 @@ def evaluate_checkpoint(
     report = {"checkpoint": str(path), "episodes": episodes, "runs": runs, "seed": seed, "workers": workers,
               "ray": ray_address, "device": device,
               "num_ghost_points": num_ghost_points or model_config.num_ghost_points_eval,
-              "camera_noise": camera_noise, "image_size": size, "max_keyposes": max_keyposes,
+              "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
+              "max_keyposes": max_keyposes,
               "stop_on_repeat": stop_on_repeat, "seconds": round(time.time() - start, 1),
               "summary": summary, "results": results}
     write_text(out / "results.json", json.dumps(report, indent=2, default=str))
     early = "on" if stop_on_repeat else "off"
     write_text(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary)
-               + f"\nEarly stop on repeated keyposes: {early}; wall time {report['seconds']:.0f} s.\n\n"
+               + f"\nRender quality: {quality}. Early stop on repeated keyposes: {early}; "
+               f"wall time {report['seconds']:.0f} s.\n\n"
                + "## Failure categories (failed episodes, all runs)\n\n" + failure_table(summary)
                + category_definitions())
     bar_chart(summary, out / "success.png")
