@@ -116,7 +116,7 @@ def register(subparsers) -> None:
         q.add_argument("--image-size", type=int, default=128, help="square camera resolution (default 128)")
         q.add_argument("--render-quality", default="full", choices=("full", "fast"),
                        help="renderer preset: 'full' (robosuite's scene as shipped; every earlier demo) or 'fast' "
-                            "(no reflection or anti-aliasing, decimated arm meshes: about 6x cheaper frames); "
+                            "(no reflection or anti-aliasing, decimated arm meshes: rendering about 6x cheaper); "
                             "a policy must be evaluated with its training demos' preset (default full)")
 
     d = sub.add_parser("demos", help="record expert demonstrations into an HDF5 file")

@@ -1,15 +1,16 @@
 """Render quality presets: how much of robosuite's scene the simulator's software renderer draws.
 
 On a machine without a GPU, MuJoCo renders through Mesa's llvmpipe, and at 128 px three things
-cost most of a frame (measured on a 2-core AMD EPYC, one render thread, four cameras of a
-stack_blocks scene): the floor's mirror reflection, a second pass over the whole scene (its
-material reflects 1%); 4x multisample anti-aliasing; and the robot's 168k visual mesh faces, most
+cost most of a frame: the floor's mirror reflection, a second pass over the whole scene (its
+material reflects 1%); 4x multisample anti-aliasing; and the robot's 167k visual mesh faces, most
 of them smaller than a pixel. ``full`` keeps all three, as robosuite ships them: every demo recorded
 before this setting existed has ``full`` images. ``fast`` drops the reflection and the
-anti-aliasing and keeps 15% of the faces of each large arm and mount mesh (quadric decimation); the
-gripper's meshes, which fill the wrist camera's view, are left as they are. That took a four-camera
-frame from 340 ms to 41 ms; the images differ from ``full`` by 1-3 RGB levels on average, mostly at
-edges.
+anti-aliasing and keeps 15% of the faces of each large arm and mount mesh (quadric decimation; 39k
+visible faces remain); the gripper's meshes, which fill the wrist camera's view, are left as they
+are. Measured on a 2-core AMD EPYC (``benchmarks/bench_record.py --tasks peract18 --episodes 1
+--render-quality full,fast``): rendering one demo of each peract18 task took 58 s with ``full`` and
+9 s with ``fast``. ``fast`` frames differ from ``full`` at edges and in shading; their depth is the
+exact distance at K's pixel centres, where the anti-aliased ``full`` depth is a few millimetres off.
 
 A policy should be evaluated on the preset its training images came from: demos record the preset
 in their metadata (``render_quality``), training copies it into the checkpoint's
