@@ -31,6 +31,14 @@ SIM_SOURCE = "act3d.sim"
 SIM_RENDER_QUALITY_BEFORE_PRESETS = "full"
 
 
+def sim_render_quality(metadata: dict) -> str | None:
+    """The render preset of a simulator demo's images, from its ``metadata``; ``None`` for a demo from
+    elsewhere (a robot, RLBench)."""
+    if metadata.get("source") != SIM_SOURCE:
+        return None
+    return metadata.get("render_quality", SIM_RENDER_QUALITY_BEFORE_PRESETS)
+
+
 @dataclass(frozen=True)
 class Key:
     """One entry of a demo group: ``path`` (``{cam}`` = camera name), symbolic ``shape``, dtype, unit."""

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from act3d.data.keyposes import detect_keyposes, motion_span
-from act3d.data.schema import SIM_RENDER_QUALITY_BEFORE_PRESETS, SIM_SOURCE, CameraFrames, Demo
+from act3d.data.schema import SIM_SOURCE, CameraFrames, Demo, sim_render_quality
 from act3d.errors import ConfigError
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig, SimEnv
 from act3d.sim.tasks import get_task
@@ -156,12 +156,13 @@ def check_render_quality_matches(out: str, quality: str) -> None:
         return
     with DemoReader(out) as reader:
         for view in reader:
-            if view.metadata.get("source") == SIM_SOURCE:
-                held = view.metadata.get("render_quality", SIM_RENDER_QUALITY_BEFORE_PRESETS)
-                if held != quality:
-                    raise ConfigError(f"render_quality={quality!r}: {out} holds demos rendered with {held!r} "
-                                      f"({view.where}); record them into another file")
-                return
+            held = sim_render_quality(view.metadata)
+            if held is None:
+                continue  # not a simulator demo
+            if held != quality:
+                raise ConfigError(f"render_quality={quality!r}: {out} holds demos rendered with {held!r} "
+                                  f"({view.where}); record them into another file")
+            return  # one file holds one preset, so its first simulator demo tells
 
 
 def record_demos(

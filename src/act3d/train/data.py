@@ -13,7 +13,7 @@ import torch
 from act3d.data.augment import AugmentConfig
 from act3d.data.bounds import WorkspaceBounds, compute_bounds
 from act3d.data.dataset import KeyposeDataset
-from act3d.data.schema import SIM_RENDER_QUALITY_BEFORE_PRESETS, SIM_SOURCE
+from act3d.data.schema import sim_render_quality
 from act3d.data.store import DemoReader
 from act3d.model import Act3D, Act3DInputs, Targets
 from act3d.train.config import ConfigError, TrainConfig
@@ -77,8 +77,9 @@ def _render_quality(readers: list[DemoReader]) -> str | None:
     seen: dict[str, str] = {}  # preset -> the first demo that has it
     for reader in readers:
         for view in reader:
-            if view.metadata.get("source") == SIM_SOURCE:
-                seen.setdefault(view.metadata.get("render_quality", SIM_RENDER_QUALITY_BEFORE_PRESETS), view.where)
+            quality = sim_render_quality(view.metadata)
+            if quality is not None:
+                seen.setdefault(quality, view.where)
     if len(seen) > 1:
         raise ConfigError("data.paths: the simulator demos were rendered with different render qualities ("
                           + "; ".join(f"{q!r}: {where}" for q, where in seen.items())
