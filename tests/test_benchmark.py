@@ -64,6 +64,10 @@ def test_demo_files_that_do_not_match_are_refused(tmp_path):
     write_demo_file(tmp_path / "e", record=asked)
     got = prepare_demos(tmp_path / "e", ["reach_target"], 2, 64, 1)
     assert got["reused"] and got["counts"] == {"reach_target": 2}
+    # a record from before the render presets holds 'full' images: not reused for 'fast'
+    with pytest.raises(ValueError, match=r"render_quality full \(asked fast\)"):
+        prepare_demos(tmp_path / "e", ["reach_target"], 2, 64, 1, render_quality="fast")
+    assert prepare_demos(tmp_path / "e", ["reach_target"], 2, 64, 1, render_quality="full")["reused"]
     # demos of an older expert are not reused, and nothing saved is touched
     write_demo_file(tmp_path / "f", record={**asked, "expert_versions": {"reach_target": 0}})
     before = (tmp_path / "f" / DEMO_FILE).read_bytes()
