@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from act3d.cli.sim import RAY_HELP
+from act3d.sim.render_quality import RENDER_QUALITIES
 from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
 
 
@@ -40,7 +41,7 @@ def register(subparsers) -> None:
     p.add_argument("--ray", default=None, metavar="ADDRESS", help=RAY_HELP + "; training is unchanged")
     p.add_argument("--procs", type=int, default=1, help="training processes (act3d train --procs; optim.batch_size "
                                                         "is per process; default 1)")
-    p.add_argument("--render-quality", default="full", choices=("full", "fast"),
+    p.add_argument("--render-quality", default="full", choices=tuple(RENDER_QUALITIES),
                    help="renderer preset of the demos and the evaluation (act3d sim demos --render-quality; "
                         "default full)")
     p.set_defaults(func=_run)

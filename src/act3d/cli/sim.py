@@ -6,6 +6,7 @@ import importlib
 import json
 
 from act3d.errors import ConfigError
+from act3d.sim.render_quality import RENDER_QUALITIES
 from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
 
 RAY_HELP = ("episodes as Ray tasks on a cluster: 'auto' (the running one), 'local' (a new one on this machine), "
@@ -14,11 +15,9 @@ RAY_HELP = ("episodes as Ray tasks on a cluster: 'auto' (the running one), 'loca
 
 def _env_config(args):
     from act3d.sim.env import EnvConfig
-    from act3d.sim.render_quality import render_quality
 
     if args.image_size < 16:
         raise ConfigError(f"--image-size must be >= 16, got {args.image_size}")
-    render_quality(args.render_quality, "--render-quality")
     return EnvConfig(image_size=args.image_size, camera_noise=getattr(args, "camera_noise", 0.0),
                      render_quality=args.render_quality)
 
@@ -114,7 +113,7 @@ def register(subparsers) -> None:
         q.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
         q.add_argument("--ray", default=None, metavar="ADDRESS", help=RAY_HELP)
         q.add_argument("--image-size", type=int, default=128, help="square camera resolution (default 128)")
-        q.add_argument("--render-quality", default="full", choices=("full", "fast"),
+        q.add_argument("--render-quality", default="full", choices=tuple(RENDER_QUALITIES),
                        help="renderer preset: 'full' (robosuite's scene as shipped; every earlier demo) or 'fast' "
                             "(no reflection or anti-aliasing, decimated arm meshes: rendering about 6x cheaper); "
                             "a policy must be evaluated with its training demos' preset (default full)")

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from act3d.data.schema import SIM_RENDER_QUALITY_BEFORE_PRESETS
 from act3d.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -48,7 +49,8 @@ RENDER_QUALITIES: dict[str, RenderQuality] = {
     "full": RenderQuality(reflections=True, msaa_samples=4, mesh_face_fraction=None),
     "fast": RenderQuality(reflections=False, msaa_samples=0, mesh_face_fraction=0.15),
 }
-#: the preset of demos and checkpoints that do not name one (all recorded before presets existed).
+#: the preset a simulator uses unless told (demos and checkpoints made before presets existed are
+#: ``SIM_RENDER_QUALITY_BEFORE_PRESETS``, whatever this default becomes).
 DEFAULT_RENDER_QUALITY = "full"
 #: meshes with fewer faces are kept whole.
 DECIMATE_MIN_FACES = 1000
@@ -118,8 +120,8 @@ def apply_to_model(model: mujoco.MjModel, quality: RenderQuality) -> None:
 
 def checkpoint_render_quality(extra: dict) -> str:
     """The preset a checkpoint's training images were rendered with, from its ``model.extra`` (a
-    checkpoint trained before presets existed, or on demos not from the simulator, gets
-    :data:`DEFAULT_RENDER_QUALITY`)."""
-    name = extra.get("render_quality", DEFAULT_RENDER_QUALITY)
+    checkpoint trained before presets existed, or on demos not from the simulator, gets the one renderer
+    of that time, ``full``)."""
+    name = extra.get("render_quality", SIM_RENDER_QUALITY_BEFORE_PRESETS)
     render_quality(name, "model.extra.render_quality")
     return name
