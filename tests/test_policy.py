@@ -109,3 +109,27 @@ def test_malformed_camera_fields_are_named(policy):
     bad.extrinsics = bad.extrinsics * 2
     with pytest.raises(ObservationError, match="extrinsics"):
         policy.predict(make_observation(cameras={"front": make_view(), "wrist": bad}))
+
+
+def test_a_repeated_observation_reuses_the_backbone_maps_and_predicts_what_recomputing_would(policy, monkeypatch):
+    obs = make_observation()
+    passes = []
+    backbone_maps = policy.model.backbone_maps
+    monkeypatch.setattr(policy.model, "backbone_maps", lambda rgb: passes.append(1) or backbone_maps(rgb))
+    policy.reset()
+    cached = [policy.predict(obs) for _ in range(3)]
+    assert len(passes) == 1  # one backbone pass for three calls on the same images
+    changed = make_observation(cameras={c: make_view(seed=i + 10) for i, c in enumerate(CAMERAS)})
+    cached.append(policy.predict(changed))
+    assert len(passes) == 2  # new images: a new pass
+    policy.reset()
+    policy.predict(changed)
+    assert len(passes) == 3  # a new episode starts without the previous call's maps
+    # the model run in full every time, with the same ghost-point generator, gives the same keyposes
+    generator = torch.Generator().manual_seed(policy.seed)
+    with torch.no_grad():
+        full = [policy.model(policy.inputs([o]), num_ghost_points=policy.num_ghost_points, generator=generator)
+                for o in (obs, obs, obs, changed)]
+    for k, out in zip(cached, full, strict=True):
+        assert np.array_equal(k.position, out.position[0].double().numpy())
+    assert not np.array_equal(cached[0].position, cached[1].position)  # new ghost points each call

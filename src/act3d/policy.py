@@ -34,6 +34,11 @@ class Act3DPolicy:
     num_ghost_points: total inference ghost points (default: the config's evaluation count).
     seed: ghost-point sampling seed; the sampler is re-seeded at :meth:`reset` for reproducible episodes.
     bf16: autocast in bfloat16 ("auto" = on CUDA, off on CPU; "on"; "off"), as training's ``optim.bf16``.
+
+    A call whose images are bit-identical to the previous call's reuses that call's backbone maps (the
+    same numbers, without the backbone's ~0.1 s on a CPU core): in simulation, a keypose that could not be
+    executed leaves the scene, so the next observation, unchanged, and the policy asks again with new
+    ghost points.
     """
 
     def __init__(
@@ -59,6 +64,7 @@ class Act3DPolicy:
         self.bf16 = use_bf16(bf16, self.device)
         self.num_ghost_points = num_ghost_points
         self.seed = seed
+        self._last_backbone: tuple[torch.Tensor, list[torch.Tensor]] | None = None  # (rgb, its maps)
         self.reset()
 
     @classmethod
@@ -68,8 +74,9 @@ class Act3DPolicy:
         return cls(Act3D.from_pretrained(path, map_location=str(device)), **kwargs)
 
     def reset(self) -> None:
-        """Start a new episode: re-seed ghost-point sampling."""
+        """Start a new episode: re-seed ghost-point sampling, forget the previous call's backbone maps."""
         self.generator = torch.Generator(device=self.device).manual_seed(self.seed)
+        self._last_backbone = None
 
     def inputs(self, observations: Sequence[Observation]) -> Act3DInputs:
         """Batch observations into model inputs (cameras resized to the model's resolution)."""
@@ -124,7 +131,8 @@ class Act3DPolicy:
         generator = self.generator if seeds is None else [
             torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-            out = self.model(inputs, num_ghost_points=self.num_ghost_points, generator=generator)
+            out = self.model(inputs, num_ghost_points=self.num_ghost_points, generator=generator,
+                             backbone_features=self._backbone_maps(inputs.rgb))
         seconds = time.perf_counter() - start
         keyposes = []
         for b in range(len(observations)):
@@ -145,6 +153,16 @@ class Act3DPolicy:
                 info=info,
             ))
         return keyposes
+
+    def _backbone_maps(self, rgb: torch.Tensor) -> list[torch.Tensor]:
+        """The model's backbone maps of ``rgb`` (B, n_cam, 3, H, W), from the previous call when its images
+        were the same (bit for bit, same shape)."""
+        last = self._last_backbone
+        if last is not None and last[0].shape == rgb.shape and torch.equal(last[0], rgb):
+            return last[1]
+        maps = self.model.backbone_maps(rgb)
+        self._last_backbone = (rgb, maps)
+        return maps
 
     def predict(self, observation: Observation) -> Keypose:
         """The next keypose for one observation."""

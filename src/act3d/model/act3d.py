@@ -251,6 +251,14 @@ class Act3D(nn.Module):
             feats = feats + self.colour_embed(torch.gather(fine_rgb, 1, idx[..., None].expand(-1, -1, 3)))
         return self._condition_on_language(feats, language), positions, mask
 
+    def backbone_maps(self, rgb: torch.Tensor) -> list[torch.Tensor]:
+        """The backbone's maps of ``rgb`` (B, n_cam, 3, H, W) in [0, 1]: 5 maps (B * n_cam, C_i, H/s_i, W/s_i),
+        what :meth:`forward` takes as ``backbone_features``."""
+        images = rgb.flatten(0, 1).contiguous(memory_format=torch.channels_last)
+        frozen = not any(p.requires_grad for p in self.backbone.parameters())
+        with record_function("backbone"), torch.no_grad() if frozen else nullcontext():
+            return self.backbone(images)
+
     def forward(
         self,
         inputs: Act3DInputs,
@@ -281,13 +289,7 @@ class Act3D(nn.Module):
         lower, upper = self.workspace_lower, self.workspace_upper
 
         # --- visual tokens lifted to 3D ---
-        if backbone_features is None:
-            images = inputs.rgb.flatten(0, 1).contiguous(memory_format=torch.channels_last)
-            frozen = not any(p.requires_grad for p in self.backbone.parameters())
-            with record_function("backbone"), torch.no_grad() if frozen else nullcontext():
-                feature_maps = self.backbone(images)
-        else:
-            feature_maps = list(backbone_features)
+        feature_maps = self.backbone_maps(inputs.rgb) if backbone_features is None else list(backbone_features)
         with record_function("fpn"):
             coarse_map, fine = self.fpn(feature_maps)
         with record_function("lifting"):
