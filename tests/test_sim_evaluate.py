@@ -1,6 +1,7 @@
 """Evaluation: the expert evaluated as a policy succeeds; planner failures are told apart from
 policy failures; failed episodes get a category; a repeated keypose that changed nothing ends the
-episode; the CLI lists tasks and runs an evaluation."""
+episode; an observation is rendered again only after the simulator stepped; the CLI lists tasks and runs
+an evaluation."""
 
 import json
 
@@ -68,6 +69,41 @@ def test_early_stop_on_a_repeated_keypose_that_changed_nothing():
     assert ep["stop"] == "repeated_keypose" and ep["keyposes"] == 2 and ep["failure_reasons"] == []
     assert ep["failure"]["category"] == "position"
     assert set(ep["seconds"]) == {"policy", "execute", "observe"}
+
+
+class OutAndBack:
+    """Asks, in turn, for a pose out of reach (the planner fails, the simulator does not step) and for a
+    reachable one a little higher each time; keeps each observation it is given beside a new rendering."""
+
+    def __init__(self, env):
+        self.env, self.seen = env, []
+
+    def predict(self, observation):
+        self.seen.append((observation, self.env.observe()))
+        n = len(self.seen)
+        position = [2.0, 0.0, 0.3] if n % 2 else [0.45, 0.0, 0.33 + 0.03 * n]
+        return Keypose(np.array(position), np.array([1.0, 0.0, 0.0, 0.0]), True)
+
+
+def test_the_observation_is_reused_after_a_keypose_that_ran_no_control_step_and_equals_a_new_rendering():
+    policies = []
+
+    def factory(env):
+        policies.append(OutAndBack(env))
+        return policies[-1]
+
+    ep = evaluate(factory, ["reach_target"], episodes=1, max_keyposes=4, config=EnvConfig(image_size=32),
+                  stop_on_repeat=False)["episodes"][0]
+    assert ep["keyposes"] == 4 and ep["failure_reasons"] == ["ik_failed", "ik_failed"]
+    seen = policies[0].seen
+    assert seen[1][0] is seen[0][0] and seen[3][0] is seen[2][0]  # after each planner failure: reused
+    assert seen[2][0] is not seen[1][0]  # after the arm moved: rendered again
+    for given, fresh in seen:
+        for name, view in fresh.cameras.items():
+            assert np.array_equal(given.cameras[name].rgb, view.rgb)
+            assert np.array_equal(given.cameras[name].depth, view.depth)
+        assert np.array_equal(given.ee_position, fresh.ee_position) and given.gripper_open == fresh.gripper_open
+    assert not np.array_equal(seen[0][1].ee_position, seen[2][1].ee_position)
 
 
 def test_bad_arguments_name_themselves():

@@ -8,6 +8,9 @@ asks again for the keypose it just asked for (position within 1 mm, rotation wit
 gripper and collision flag) and executing that keypose changed nothing (every joint and object
 coordinate of the simulator within 1e-5 of its value before), so the policy would see the same scene.
 
+A keypose that ran no control step (a planner failure, or one asking for where the arm already is) left
+the simulator as it was, so the next observation is the previous one, not rendered again.
+
 The policy is anything with ``predict(observation) -> Keypose`` (optionally ``reset()``), or a
 factory ``callable(env) -> policy`` (needed for privileged policies and for worker processes).
 """
@@ -88,9 +91,10 @@ def _episode(job: tuple[str, int, int]) -> dict:
         if env.success:
             stop = "success"
             break
-        t0 = time.perf_counter()
-        obs = env.observe(with_cameras)
-        seconds["observe"] += time.perf_counter() - t0
+        if result.control_steps > 0:  # else nothing stepped the simulator: the observation is the same
+            t0 = time.perf_counter()
+            obs = env.observe(with_cameras)
+            seconds["observe"] += time.perf_counter() - t0
     reasons = [r.reason for r in results if not r.success]
     record = {
         "task": task, "seed": seed, "variation": variation, "instruction": env.instruction, "success": env.success,
