@@ -35,10 +35,10 @@ class Act3DPolicy:
     seed: ghost-point sampling seed; the sampler is re-seeded at :meth:`reset` for reproducible episodes.
     bf16: autocast in bfloat16 ("auto" = on CUDA, off on CPU; "on"; "off"), as training's ``optim.bf16``.
 
-    A call whose images are bit-identical to the previous call's reuses that call's backbone maps (the
-    same numbers, without the backbone's ~0.1 s on a CPU core): in simulation, a keypose that could not be
-    executed leaves the scene, so the next observation, unchanged, and the policy asks again with new
-    ghost points.
+    A call whose images are bit-identical to the previous call's reuses that call's backbone maps: the
+    same numbers, without the backbone's pass (about 0.1 s of the CPU config's 0.3-0.4 s call on one core).
+    In simulation a keypose that could not be executed leaves the scene as it was, so the next call sees
+    the same images (and draws new ghost points).
     """
 
     def __init__(
