@@ -17,12 +17,11 @@ from collections.abc import Iterable
 from pathlib import Path
 
 import torch
-from torch import nn
 
 from act3d.data.dataset import KeyposeDataset
 from act3d.data.feature_cache import FeatureCacheStore, cache_key
 from act3d.errors import ConfigError
-from act3d.model import Act3DConfig
+from act3d.model import Act3D, Act3DConfig
 from act3d.progress import progress_bar
 from act3d.views import rgb_tensor
 
@@ -66,13 +65,14 @@ class BackboneFeatureCache:
         return ep.reader, ep.demo, j, f"{self.dataset.readers[ep.reader].names[ep.demo]}.f{j}"
 
     @torch.no_grad()
-    def build(self, backbone: nn.Module, indices: Iterable[int], device: torch.device, progress: bool = True) -> int:
-        """Compute the missing entries for dataset items ``indices``; returns how many were computed."""
+    def build(self, model: Act3D, indices: Iterable[int], device: torch.device, progress: bool = True) -> int:
+        """Compute the missing entries for dataset items ``indices`` with ``model``'s backbone
+        (:meth:`Act3D.backbone_maps`, the path of its forward pass) on ``device``, where ``model`` is;
+        returns how many were computed."""
         todo: dict[int, dict[str, tuple[int, int]]] = {}
         for index in indices:
             r, demo, j, name = self._entry(index)
             todo.setdefault(r, {})[name] = (demo, j)
-        backbone = backbone.to(device).eval()
         count = 0
         for r, names in todo.items():
             reader = self.dataset.readers[r]
@@ -81,7 +81,7 @@ class BackboneFeatureCache:
                 demo, j = names[name]
                 view = reader[demo]
                 rgb = torch.stack([rgb_tensor(view.frame(cam, j).rgb) for cam in self.dataset.cameras])
-                maps = backbone(rgb.to(device).contiguous(memory_format=torch.channels_last))
+                maps = model.backbone_maps(rgb[None].to(device))  # a batch of one: (n_cam, C_i, h_i, w_i)
                 return {f"level{i}": m.to(STORE_DTYPE).contiguous() for i, m in enumerate(maps)}
 
             count += self.stores[r].build(sorted(names), compute, progress=progress)

@@ -332,9 +332,9 @@ def _build_caches(config: TrainConfig, data: TrainData, model: Act3D, d: DistCon
 
     def build() -> None:
         everything = data.train_indices + (data.val_indices if val_cache is train_cache else [])
-        train_cache.build(model.backbone, everything, d.device, progress=True)
+        train_cache.build(model, everything, d.device, progress=True)
         if val_cache is not None and val_cache is not train_cache:
-            val_cache.build(model.backbone, data.val_indices, d.device, progress=True)
+            val_cache.build(model, data.val_indices, d.device, progress=True)
 
     on_main_while_others_wait(d, build)
     if config.data.in_memory:
