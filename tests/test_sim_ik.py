@@ -70,6 +70,28 @@ def test_the_qp_is_minks_qp():
         np.testing.assert_allclose(b, -problem.h, rtol=1e-12, atol=1e-15)
 
 
+def test_the_qp_is_minks_qp_at_the_target():
+    """At (or a hair from) the target the rotation error is below machine epsilon: the small-angle branches
+    of the SE(3) log and its Jacobian, which random targets never reach."""
+    model = robot_model()
+    ik = SiteIK(model, GRIP_SITE, posture_cost=POSTURE_COST)
+    rng = np.random.default_rng(2)
+    lo, hi = model.jnt_range.T
+    for offset in (0.0, 1e-9, 0.01):
+        q = rng.uniform(lo, hi)
+        ik.set_configuration(q)
+        p, R = ik.site_pose()
+        wxyz = np.empty(4)
+        mujoco.mju_mat2Quat(wxyz, R.ravel())
+        position = p + offset
+        quat = np.concatenate([wxyz[1:], wxyz[:1]])
+        conf, tasks, limits = _mink_problem(model, q, q, position, quat)
+        problem = build_ik(conf, tasks, 1.0, 1e-4, limits)
+        H, c, _, _ = ik.qp(position, wxyz, q)
+        np.testing.assert_allclose(H, problem.P, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(c, problem.q, rtol=1e-9, atol=1e-12)
+
+
 def test_solutions_match_minks_iterations():
     model = robot_model()
     ik = SiteIK(model, GRIP_SITE, posture_cost=POSTURE_COST)

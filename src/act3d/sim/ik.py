@@ -1,4 +1,4 @@
-"""Inverse kinematics of one site: mink's differential-IK quadratic program, built in plain numpy.
+"""Inverse kinematics of one site: mink's differential-IK quadratic program, built by one compiled kernel.
 
 Each iteration solves, for the joint step ``dq`` (nv,),
 
@@ -10,66 +10,68 @@ the SE(3) log (``-Jl^-1(e_f) J_body``), ``W_f = diag(position_cost x 3, orientat
 This is the problem ``mink.build_ik`` builds from a ``FrameTask``, a ``PostureTask`` and a
 ``ConfigurationLimit`` (mink 0.0.x; formulas of Sola et al., "A micro Lie theory", 2018), solved with
 the same solver (quadprog); ``tests/test_sim_ik.py`` checks both against mink. mink builds it through
-Python objects for every Lie-group operation (about 3 ms per iteration on a 2-core CPU, most of an
-expert episode's time); here it is a few small numpy products.
+Python objects for every Lie-group operation (about 3 ms per iteration on a 2-core CPU). Here the
+SE(3) log, its Jacobian, the QP's matrices and the convergence test are one numba-compiled function
+(:func:`_qp_terms`, compiled once and cached on disk), so an iteration is MuJoCo's kinematics, that
+function and quadprog.
 
 Only hinge and slide joints (no free or ball joints), so configuration differences are subtractions.
 """
 
 from __future__ import annotations
 
+import math
+
 import mujoco
+import numba
 import numpy as np
 from quadprog import solve_qp
 
 from act3d.geometry import quat_to_matrix, quat_xyzw_to_wxyz
 
-_EPS = np.finfo(np.float64).eps
-_CONJUGATE = np.array([1.0, -1.0, -1.0, -1.0])
-_EYE3 = np.eye(3)
+_EPS = float(np.finfo(np.float64).eps)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+@numba.njit(cache=True)
+def _skew(v0: float, v1: float, v2: float) -> np.ndarray:
+    s = np.zeros((3, 3))
+    s[0, 1] = -v2
+    s[0, 2] = v1
+    s[1, 0] = v2
+    s[1, 2] = -v0
+    s[2, 0] = -v1
+    s[2, 1] = v0
+    return s
 
 
-def _so3_log(wxyz: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) of a unit quaternion (w, x, y, z)."""
-    w, v = wxyz[0], wxyz[1:]
-    norm_sq = v @ v
+@numba.njit(cache=True)
+def _so3_log(w: float, x: float, y: float, z: float) -> np.ndarray:
+    """Rotation vector (3,) of the unit quaternion (w, x, y, z)."""
+    v = np.array([x, y, z])
+    norm_sq = x * x + y * y + z * z
     if norm_sq < _EPS:
         return (2.0 / w - 2.0 / 3.0 * norm_sq / w**3) * v
-    norm = np.sqrt(norm_sq)
+    norm = math.sqrt(norm_sq)
     if abs(w) < _EPS:
-        return (np.pi if w > 0.0 else -np.pi) / norm * v
-    return 2.0 * np.arctan2(-norm if w < 0 else norm, abs(w)) / norm * v
+        return (math.pi if w > 0.0 else -math.pi) / norm * v
+    return 2.0 * math.atan2(-norm if w < 0 else norm, abs(w)) / norm * v
 
 
-def _so3_left_jacobian_inverse(omega: np.ndarray) -> np.ndarray:
-    theta = np.sqrt(omega @ omega)
-    if theta < _EPS:
-        t2 = theta**2
-        a = (1.0 / 12.0) * (1.0 + t2 / 60.0 * (1.0 + t2 / 42.0 * (1.0 + t2 / 40.0)))
-    else:
-        a = (1.0 / theta**2) * (1.0 - (theta * np.sin(theta) / (2.0 * (1.0 - np.cos(theta)))))
-    s = _skew(omega)
-    return _EYE3 - 0.5 * s + a * (s @ s)
-
-
-def _se3_q(xi: np.ndarray) -> np.ndarray:
-    """The coupling block Q (3, 3) of SE(3)'s left Jacobian at the twist ``xi`` = (v, omega)."""
-    theta_sq = xi[3:] @ xi[3:]
+@numba.njit(cache=True)
+def _se3_q(v: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """The coupling block Q (3, 3) of SE(3)'s left Jacobian at the twist (v (3,), omega (3,))."""
+    theta_sq = omega @ omega
     if theta_sq < _EPS:
         b = 1.0 / 6.0 + theta_sq / 120.0
         c = -1.0 / 24.0 + theta_sq / 720.0
         d = -1.0 / 60.0
     else:
-        theta = np.sqrt(theta_sq)
-        s, co = np.sin(theta), np.cos(theta)
+        theta = math.sqrt(theta_sq)
+        s, co = math.sin(theta), math.cos(theta)
         b = (theta - s) / (theta_sq * theta)
         c = (1.0 - theta_sq / 2.0 - co) / (theta_sq * theta_sq)
         d = (2.0 * theta - 3.0 * s + theta * co) / (2.0 * theta_sq * theta_sq * theta)
-    V, W = _skew(xi[:3]), _skew(xi[3:])
+    V, W = _skew(v[0], v[1], v[2]), _skew(omega[0], omega[1], omega[2])
     VW = V @ W
     WV = VW.T
     WVW = WV @ W
@@ -77,28 +79,57 @@ def _se3_q(xi: np.ndarray) -> np.ndarray:
     return 0.5 * V + b * (WV + VW + WVW) - c * (VWW - VWW.T - 3 * WVW) + d * (WVW @ W + W @ WVW)
 
 
-def _se3_left_jacobian_inverse(xi: np.ndarray) -> np.ndarray:
-    if xi[3:] @ xi[3:] < _EPS:
-        return np.eye(6)
-    j_inv = _so3_left_jacobian_inverse(xi[3:])
-    out = np.zeros((6, 6))
-    out[:3, :3] = out[3:, 3:] = j_inv
-    out[:3, 3:] = -j_inv @ _se3_q(xi) @ j_inv
-    return out
-
-
-def _se3_log(rotation_wxyz: np.ndarray, translation: np.ndarray) -> np.ndarray:
-    """Twist (6,) = (v, omega) of the rigid transform (rotation quaternion, translation)."""
-    omega = _so3_log(rotation_wxyz)
+@numba.njit(cache=True)
+def _qp_terms(site_pos, site_mat, err_quat, target_pos, target_mat, jacp, jacr, weights, q, q_posture,
+              posture_sq, damping, limited_qpos, lower, upper, gain, H, c, b):
+    """The QP at the site pose (position (3,), row-major rotation (9,)) and Jacobians (3, nv) x 2, into
+    ``H`` (nv, nv), ``c`` (nv,) and ``b`` (2 x limited,); ``err_quat`` (4,) wxyz is the rotation from
+    the site to the target. Returns the site's distance to the target: (metres, radians)."""
+    R = site_mat.reshape(3, 3)
+    omega = _so3_log(err_quat[0], err_quat[1], err_quat[2], err_quat[3])
     theta_sq = omega @ omega
-    s = _skew(omega)
-    s2 = s @ s
+    S = _skew(omega[0], omega[1], omega[2])
+    S2 = S @ S
+    eye = np.eye(3)
     if theta_sq < _EPS:
-        v_inv = _EYE3 - 0.5 * s + s2 / 12.0
+        v_inv = eye - 0.5 * S + S2 / 12.0
     else:
-        half = 0.5 * np.sqrt(theta_sq)
-        v_inv = _EYE3 - 0.5 * s + (1.0 - 2.0 * half * np.cos(half) / (2.0 * np.sin(half))) / theta_sq * s2
-    return np.concatenate([v_inv @ translation, omega])
+        half = 0.5 * math.sqrt(theta_sq)
+        v_inv = eye - 0.5 * S + (1.0 - 2.0 * half * math.cos(half) / (2.0 * math.sin(half))) / theta_sq * S2
+    v = v_inv @ (R.T @ (target_pos - site_pos))  # the error twist (v, omega): site -> target, body frame
+    n = q.shape[0]
+    jac_body = np.empty((6, n))
+    jac_body[:3] = R.T @ jacp
+    jac_body[3:] = R.T @ jacr
+    if theta_sq < _EPS:  # Jl^-1 of SE(3) is the identity there
+        jl_jac = jac_body
+    else:
+        theta = math.sqrt(theta_sq)
+        a = (1.0 / theta**2) * (1.0 - (theta * math.sin(theta) / (2.0 * (1.0 - math.cos(theta)))))
+        j_inv = eye - 0.5 * S + a * S2
+        jl_inv = np.zeros((6, 6))
+        jl_inv[:3, :3] = j_inv
+        jl_inv[3:, 3:] = j_inv
+        jl_inv[:3, 3:] = -j_inv @ _se3_q(v, omega) @ j_inv
+        jl_jac = jl_inv @ jac_body
+    error = np.empty(6)
+    error[:3] = v
+    error[3:] = omega
+    wj = np.empty((6, n))
+    for i in range(6):
+        wj[i] = weights[i] * -jl_jac[i]
+    H[:] = wj.T @ wj
+    for i in range(n):
+        H[i, i] += posture_sq + damping
+    c[:] = (weights * error) @ wj + posture_sq * (q - q_posture)
+    m = limited_qpos.shape[0]
+    for k in range(m):
+        qd = q[limited_qpos[k]]
+        b[k] = -(gain * (upper[k] - qd))
+        b[m + k] = -(gain * (qd - lower[k]))
+    d = site_pos - target_pos
+    cos_angle = (np.trace(target_mat.T @ R) - 1) / 2
+    return math.sqrt(d @ d), math.acos(min(max(cos_angle, -1.0), 1.0))
 
 
 class SiteIK:
@@ -119,18 +150,17 @@ class SiteIK:
         self.damping = damping
         self.gain = limit_gain
         limited = model.jnt_limited.astype(bool)
-        self._limited_dof = model.jnt_dofadr[limited]
-        self._lower = model.jnt_range[limited, 0]
-        self._upper = model.jnt_range[limited, 1]
-        self._limited_qpos = model.jnt_qposadr[limited]
+        self._lower = model.jnt_range[limited, 0].copy()
+        self._upper = model.jnt_range[limited, 1].copy()
+        self._limited_qpos = model.jnt_qposadr[limited].astype(np.int64)
         n = model.nv
         # quadprog's form: C^T dq >= b, with C = -[P; -P]^T for the projection P onto the limited dofs
-        proj = np.eye(n)[self._limited_dof]
+        proj = np.eye(n)[model.jnt_dofadr[limited]]
         self._C = -np.vstack([proj, -proj]).T
-        self._diag = np.diag_indices(n)
         self._jacp = np.zeros((3, n))
         self._jacr = np.zeros((3, n))
         self._quat = np.zeros(4)
+        self._err_quat = np.zeros(4)
 
     def set_configuration(self, q: np.ndarray) -> None:
         """Forward kinematics at q (nq,): the site's pose and Jacobian follow."""
@@ -142,23 +172,28 @@ class SiteIK:
         """Position (3,) and rotation matrix (3, 3) of the site at the last configuration."""
         return self.data.site_xpos[self.site], self.data.site_xmat[self.site].reshape(3, 3)
 
+    def _fill_qp(self, position, target_wxyz, target_mat, q_posture, H, c, b) -> tuple[float, float]:
+        """:func:`_qp_terms` at the configuration last given to :meth:`set_configuration`."""
+        d = self.data
+        site_mat = d.site_xmat[self.site]
+        mujoco.mju_mat2Quat(self._quat, site_mat)
+        mujoco.mju_negQuat(self._quat, self._quat)
+        mujoco.mju_mulQuat(self._err_quat, self._quat, target_wxyz)
+        mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, self.site)
+        return _qp_terms(d.site_xpos[self.site], site_mat, self._err_quat, position, target_mat, self._jacp,
+                         self._jacr, self.weights, d.qpos, q_posture, self.posture_sq, self.damping,
+                         self._limited_qpos, self._lower, self._upper, self.gain, H, c, b)
+
     def qp(self, position: np.ndarray, target_wxyz: np.ndarray, q_posture: np.ndarray):
         """The QP at the configuration last given to :meth:`set_configuration`, in quadprog's form:
         minimise 1/2 dq^T H dq + c^T dq subject to C^T dq >= b. Returns (H (nv, nv), c (nv,), C, b)."""
-        q = self.data.qpos
-        p, R = self.site_pose()
-        mujoco.mju_mat2Quat(self._quat, R.ravel())
-        err_quat = np.zeros(4)
-        mujoco.mju_mulQuat(err_quat, self._quat * _CONJUGATE, target_wxyz)
-        error = _se3_log(err_quat, R.T @ (position - p))  # (6,) body twist, site -> target
-        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site)
-        jac_body = np.vstack([R.T @ self._jacp, R.T @ self._jacr])
-        wj = self.weights[:, None] * (-_se3_left_jacobian_inverse(error) @ jac_body)
-        H = wj.T @ wj
-        H[self._diag] += self.posture_sq + self.damping
-        c = (self.weights * error) @ wj + self.posture_sq * (q - q_posture)
-        qd = q[self._limited_qpos]
-        b = -np.concatenate([self.gain * (self._upper - qd), self.gain * (qd - self._lower)])
+        n = self.model.nv
+        H, c, b = np.empty((n, n)), np.empty(n), np.empty(self._C.shape[1])
+        target_wxyz = np.asarray(target_wxyz, dtype=np.float64)
+        target_mat = np.empty(9)
+        mujoco.mju_quat2Mat(target_mat, target_wxyz)
+        self._fill_qp(np.asarray(position, dtype=np.float64), target_wxyz, target_mat.reshape(3, 3),
+                      np.asarray(q_posture, dtype=np.float64), H, c, b)
         return H, c, self._C, b
 
     def solve(self, q0: np.ndarray, position: np.ndarray, quat_xyzw: np.ndarray, iterations: int,
@@ -169,24 +204,25 @@ class SiteIK:
         position = np.asarray(position, dtype=np.float64)
         quat_xyzw = np.asarray(quat_xyzw, dtype=np.float64)
         target_wxyz = quat_xyzw_to_wxyz(quat_xyzw)
-        R_target = quat_to_matrix(quat_xyzw)
+        target_mat = quat_to_matrix(quat_xyzw)
         q = np.array(q0, dtype=np.float64)
         # MuJoCo's soft limits let a joint (a pressed finger) sit a hair outside them; the QP's limit
         # constraints would then be infeasible
         q[self._limited_qpos] = np.clip(q[self._limited_qpos], self._lower, self._upper)
         q_posture = q.copy()
+        n = self.model.nv
+        H, c, b = np.empty((n, n)), np.empty(n), np.empty(self._C.shape[1])
         self.set_configuration(q)
+        self._fill_qp(position, target_wxyz, target_mat, q_posture, H, c, b)
         for _ in range(iterations):
-            H, c, C, b = self.qp(position, target_wxyz, q_posture)
             try:
-                dq = solve_qp(H, -c, C, b, 0)[0]
+                dq = solve_qp(H, -c, self._C, b, 0)[0]
             except ValueError:  # inconsistent constraints: the start lies outside the limits
                 return None
             q = q + dq
             self.set_configuration(q)
-            p, R = self.site_pose()
-            pos_err = np.linalg.norm(p - position)
-            rot_err = np.arccos(np.clip((np.trace(R_target.T @ R) - 1) / 2, -1, 1))
+            # the distance at q, and the QP from q for the next iteration
+            pos_err, rot_err = self._fill_qp(position, target_wxyz, target_mat, q_posture, H, c, b)
             if pos_err < position_tol and rot_err < rotation_tol:
                 return q
         return None
