@@ -83,7 +83,8 @@ class PutItemInDrawer(ChoiceTask):
             yaw = rng.uniform(-np.pi / 8, np.pi / 8)
             scene.set_fixed_body("cabinet", pos, z_quat(yaw))
             scene.forward()
-            pulled = scene.data.geom(f"drawer{variation}_handle").xpos - PULL * np.array([np.cos(yaw), np.sin(yaw), 0])
+            handle, inward, _, _ = handle_grasp(scene, variation)
+            pulled = handle - PULL * inward
             if abs(fold_angle(yaw - np.arctan2(pulled[1], pulled[0]), 2 * np.pi)) >= MIN_OFF_RADIAL:
                 break
         local = np.array([rng.uniform(-0.085, -0.065), rng.uniform(-0.07, 0.07), TOP_Z + ITEM_HALF])
