@@ -16,19 +16,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-THIS = Path(__file__).resolve().parents[1]
+from checkouts import env_with_src, implementations
 
 
 def run_eval(src: Path, checkpoint: str, tasks: str, episodes: int, seed: int, workers: int, out: Path) -> dict:
     """One ``act3d eval`` with ``src`` first on PYTHONPATH; its results.json."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(src), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    env = env_with_src(src)
     cmd = [sys.executable, "-m", "act3d.cli", "eval", checkpoint, "--tasks", tasks, "--episodes", str(episodes),
            "--runs", "1", "--seed", str(seed), "--workers", str(workers), "--out", str(out)]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True)
@@ -68,12 +67,7 @@ def main() -> None:
     args = p.parse_args()
     if args.episodes < 1 or args.rounds < 1:
         p.error("--episodes and --rounds must be >= 1")
-    impls = {"this": THIS / "src"}
-    if args.reference is not None:
-        ref = Path(args.reference).resolve() / "src"
-        if not (ref / "act3d").is_dir():
-            p.error(f"--reference: {ref / 'act3d'} is not a folder (give the root of an act3d checkout)")
-        impls["reference"] = ref
+    impls = implementations(p, args.reference)
     rounds, first = [], None
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):

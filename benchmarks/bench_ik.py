@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -28,8 +27,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from checkouts import env_with_src, implementations
 
-THIS = Path(__file__).resolve().parents[1]
 ITERATIONS, POSITION_TOL, ROTATION_TOL = 150, 1e-3, 1e-2
 
 
@@ -70,7 +69,7 @@ def solve_all(problems: int, seed: int, out: Path) -> None:
 
 
 def run(src: Path, problems: int, seed: int, out: Path) -> dict:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(src), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    env = env_with_src(src)
     cmd = [sys.executable, __file__, "--worker", str(out), "--problems", str(problems), "--seed", str(seed)]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if done.returncode != 0:
@@ -92,12 +91,7 @@ def main() -> None:
     if args.worker is not None:
         solve_all(args.problems, args.seed, Path(args.worker))
         return
-    impls = {"this": THIS / "src"}
-    if args.reference is not None:
-        ref = Path(args.reference).resolve() / "src"
-        if not (ref / "act3d").is_dir():
-            p.error(f"--reference: {ref / 'act3d'} is not a folder (give the root of an act3d checkout)")
-        impls["reference"] = ref
+    impls = implementations(p, args.reference)
     rounds, results = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
