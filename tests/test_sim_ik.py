@@ -8,7 +8,7 @@ import qpsolvers
 from mink.solve_ik import build_ik
 
 import act3d.sim  # noqa: F401  (headless rendering setup before mujoco models are built)
-from act3d.geometry import quat_xyzw_to_wxyz
+from act3d.geometry import quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 from act3d.sim.ik import SiteIK
 from act3d.sim.scene import GRIP_SITE, HOME_QPOS, robot_model
 
@@ -84,7 +84,7 @@ def test_the_qp_is_minks_qp_at_the_target():
         wxyz = np.empty(4)
         mujoco.mju_mat2Quat(wxyz, R.ravel())
         position = p + offset
-        quat = np.concatenate([wxyz[1:], wxyz[:1]])
+        quat = quat_wxyz_to_xyzw(wxyz)
         conf, tasks, limits = _mink_problem(model, q, q, position, quat)
         problem = build_ik(conf, tasks, 1.0, 1e-4, limits)
         H, c, _, _ = ik.qp(position, wxyz, q)

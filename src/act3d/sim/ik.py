@@ -27,7 +27,7 @@ import numba
 import numpy as np
 from quadprog import solve_qp
 
-from act3d.geometry import quat_to_matrix, quat_xyzw_to_wxyz
+from act3d.geometry import quat_to_matrix, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 
 _EPS = float(np.finfo(np.float64).eps)
 
@@ -190,9 +190,8 @@ class SiteIK:
         n = self.model.nv
         H, c, b = np.empty((n, n)), np.empty(n), np.empty(self._C.shape[1])
         target_wxyz = np.asarray(target_wxyz, dtype=np.float64)
-        target_mat = np.empty(9)
-        mujoco.mju_quat2Mat(target_mat, target_wxyz)
-        self._fill_qp(np.asarray(position, dtype=np.float64), target_wxyz, target_mat.reshape(3, 3),
+        target_mat = quat_to_matrix(quat_wxyz_to_xyzw(target_wxyz))
+        self._fill_qp(np.asarray(position, dtype=np.float64), target_wxyz, target_mat,
                       np.asarray(q_posture, dtype=np.float64), H, c, b)
         return H, c, self._C, b
 
