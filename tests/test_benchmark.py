@@ -30,6 +30,7 @@ def run(tmp_path, *args):
     (["--config", "no-such-config"], "no-such-config"),
     (["--set", "optim.nope=1"], "optim.nope"),
     (["--set", "data.image_size=[64,96]"], "data.image_size"),
+    (["--goal-backoff", "-0.01"], "goal_backoff"),
 ])
 def test_bad_arguments_are_named_before_any_work(tmp_path, capsys, args, named):
     assert run(tmp_path, "--tasks", "reach_target", *args) == 2
@@ -87,6 +88,7 @@ def test_tiny_benchmark_end_to_end_then_rerun_reuses_demos(tmp_path, capsys, mon
     assert "recorded: {'reach_target': 2}" in first and "[4/4] done" in first
     report = (out / "report.md").read_text()
     assert "| reach_target |" in report and "## Failure categories" in report and "`wrong_object`" in report
+    assert "goal backoff off" in report and "Goal backoff: off" in (out / "eval" / "report.md").read_text()
     saved = json.loads((out / "benchmark.json").read_text())
     assert saved["train_step"] == 2 and saved["settings"]["demos"] == 2 and not saved["demos"]["reused"]
     assert set(saved["seconds"]) == {"demos", "train", "eval", "total"}

@@ -11,7 +11,7 @@ from act3d.workflows.evaluation import bar_chart, category_definitions, failure_
 def run(rates: dict, categories: dict | None = None) -> dict:
     tasks = {t: {"success_rate": r, "episodes": 4, "planner_failures": 1, "policy_failures": 0,
                  "failure_categories": {c: (categories or {}).get(t, {}).get(c, 0) for c in CATEGORIES},
-                 "stopped_early": 1, "seconds_per_episode": 2.0}
+                 "stopped_early": 1, "backed_off_keyposes": 2, "seconds_per_episode": 2.0}
              for t, r in rates.items()}
     return {"tasks": tasks, "mean_success_rate": sum(rates.values()) / len(rates)}
 
@@ -38,6 +38,7 @@ def test_failure_categories_are_summed_over_runs_and_tabled():
     s = summarize_runs([run({"a": 0.5, "b": 1.0}, {"a": {"wrong_object": 1, "no_path": 1}}),
                         run({"a": 0.75, "b": 1.0}, {"a": {"wrong_object": 1}})])
     assert s["tasks"]["a"]["failure_categories"]["wrong_object"] == 2 and s["tasks"]["a"]["stopped_early"] == 2
+    assert s["tasks"]["a"]["backed_off_keyposes"] == 4
     table = failure_table(s)
     assert table.splitlines()[0] == "| task | failed | wrong_object | no_path |"
     assert "| a | 3 | 2 | 1 |" in table and "| b | 0 | 0 | 0 |" in table

@@ -1,7 +1,7 @@
 """Evaluation: the expert evaluated as a policy succeeds; planner failures are told apart from
 policy failures; failed episodes get a category; a repeated keypose that changed nothing ends the
-episode; an observation is rendered again only after the simulator stepped; the CLI lists tasks and runs
-an evaluation."""
+episode; an observation is rendered again only after the simulator stepped; the goal-backoff option is off
+by default, and counted when it moves a keypose; the CLI lists tasks and runs an evaluation."""
 
 import json
 
@@ -57,6 +57,30 @@ def test_planner_failures_are_counted_apart_and_episodes_go_on(tmp_path):
     # a deviating keypose is the policy's fault even though the planner failed on it
     assert ep["failure"]["category"] == "position" and r["failure_categories"]["position"] == 1
     assert res["stop_on_repeat"] is False and r["stopped_early"] == 0
+
+
+class IntoTheTable:
+    """A policy that always asks for a top-down grip with the closed fingertips a few millimetres into the table."""
+
+    def predict(self, observation):
+        from act3d.sim.scene import TABLE_TOP_Z
+        from act3d.sim.tasks.base import top_down_quat
+
+        return Keypose(np.array([0.5, 0.0, TABLE_TOP_Z + 0.005]), top_down_quat(0.0), False)
+
+
+def test_goal_backoff_is_off_by_default_and_counted_when_on():
+    from act3d.sim.planner import PlannerConfig
+
+    off = evaluate(IntoTheTable(), ["reach_target"], episodes=1, max_keyposes=2, cameras=False, stop_on_repeat=False)
+    ep = off["episodes"][0]
+    assert ep["failure_reasons"] == ["goal_in_collision"] * 2 and ep["backed_off"] == 0
+    assert off["tasks"]["reach_target"]["backed_off_keyposes"] == 0
+    on = evaluate(IntoTheTable(), ["reach_target"], episodes=1, max_keyposes=2, cameras=False, stop_on_repeat=False,
+                  config=EnvConfig(planner=PlannerConfig(goal_backoff=0.01)))
+    ep = on["episodes"][0]
+    assert "goal_in_collision" not in ep["failure_reasons"] and ep["backed_off"] >= 1
+    assert on["tasks"]["reach_target"]["backed_off_keyposes"] == ep["backed_off"]
 
 
 def test_early_stop_on_a_repeated_keypose_that_changed_nothing():
@@ -124,6 +148,13 @@ def test_cli_eval_and_unknown_task(tmp_path, capsys):
     out = tmp_path / "res.json"
     assert main(["sim", "eval", "--tasks", "reach_target", "--episodes", "1", "--no-cameras", "--out", str(out)]) == 0
     assert json.loads(out.read_text())["tasks"]["reach_target"]["success_rate"] == 1.0
+    assert main(["sim", "eval", "--tasks", "reach_target", "--episodes", "1", "--no-cameras", "--goal-backoff", "0.01",
+                 "--out", str(out)]) == 0  # the expert with the option: reach_target's never needs it
+    saved = json.loads(out.read_text())["tasks"]["reach_target"]
+    assert saved["success_rate"] == 1.0 and saved["backed_off_keyposes"] == 0
+    capsys.readouterr()
+    assert main(["sim", "eval", "--tasks", "reach_target", "--episodes", "1", "--goal-backoff", "-1"]) == 2
+    assert "goal_backoff" in capsys.readouterr().err
     assert main(["sim", "eval", "--tasks", "reach_targt", "--episodes", "1"]) == 2
     assert "valid tasks" in capsys.readouterr().err
 

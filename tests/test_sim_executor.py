@@ -1,5 +1,6 @@
 """Keypose executor: IK + straight line / RRTConnect + joint tracking + gripper; the planner rejects a goal
-where the gripper itself collides at the first IK solution."""
+where the gripper itself collides at the first IK solution; the ``goal_backoff`` option moves a goal a few
+millimetres inside an object back along the gripper's approach axis, and no further than it must."""
 
 import numpy as np
 import pytest
@@ -176,3 +177,75 @@ def test_a_goal_where_the_gripper_collides_is_rejected_at_the_first_ik_solution(
     # with ignore_collisions the gripper may touch: no early reject
     planner.prepare(True, None)
     assert not planner.gripper_blocked(solutions[0])
+
+
+def test_backoff_distances_step_up_to_the_limit():
+    from act3d.sim.executor import backoff_distances
+
+    assert backoff_distances(0.0, 0.0025) == []
+    assert np.allclose(backoff_distances(0.01, 0.0025), [0.0025, 0.005, 0.0075, 0.01])
+    assert np.allclose(backoff_distances(0.006, 0.0025), [0.0025, 0.005, 0.006])
+    assert np.allclose(backoff_distances(0.001, 0.0025), [0.001])
+
+
+@pytest.mark.parametrize("field, value", [("goal_backoff", -0.01), ("goal_backoff", float("nan")),
+                                          ("goal_backoff_step", 0.0)])
+def test_planner_config_refuses_a_bad_goal_backoff_by_name(field, value):
+    from act3d.errors import ConfigError
+    from act3d.sim.planner import PlannerConfig
+
+    with pytest.raises(ConfigError, match=field):
+        PlannerConfig(**{field: value})
+
+
+def test_goal_backoff_executes_a_goal_a_few_mm_inside_an_object_moved_back_along_the_approach(wall_scene):
+    """The fingertips 5 mm into the wall: refused by default (``goal_in_collision``); with ``goal_backoff`` the
+    executor moves the goal back along the gripper's approach axis (up, for a top-down grasp) by the
+    smallest step that plans, gets there without touching the wall, and reports how far it moved it."""
+    from act3d.sim.planner import PlannerConfig
+
+    above = np.array([0.5, 0.0, TABLE_TOP_Z + WALL_H + 0.1])
+    touching = np.array([0.5, 0.0, TABLE_TOP_Z + WALL_H + 0.005])
+    quat = top_down_quat(np.pi / 2)
+
+    def attempt(goal_backoff):
+        wall_scene.reset_robot()
+        ex = KeyposeExecutor(wall_scene, PlannerConfig(goal_backoff=goal_backoff), seed=0)
+        ex.reset(0)
+        assert ex.execute(Keypose(above, quat, False)).success
+        before = wall_scene.arm_q()
+        touched = []
+        wall = wall_scene.model.geom("wall_geom").id
+
+        def watch(_):
+            d = wall_scene.data
+            touched.extend(c for c in d.contact[: d.ncon] if wall in (c.geom1, c.geom2))
+
+        ex.on_step = watch
+        return ex.execute(Keypose(touching, quat, False)), before, touched
+
+    refused, before, _ = attempt(0.0)
+    assert not refused.success and refused.reason == "goal_in_collision" and refused.backoff == 0.0
+    assert np.allclose(wall_scene.arm_q(), before)
+    res, _, touched = attempt(0.01)
+    assert res.success and res.reason is None and 0 < res.backoff <= 0.01, res
+    assert res.backoff / 0.0025 == pytest.approx(round(res.backoff / 0.0025))  # a whole number of steps
+    approach = np.array([0.0, 0.0, -1.0])  # a top-down grip's z axis
+    assert np.linalg.norm(wall_scene.ee_pose()[0] - (touching - res.backoff * approach)) < 0.005
+    assert not touched
+    if res.backoff > 0.0025:  # one step less still collides
+        smaller, _, _ = attempt(res.backoff - 0.0025)
+        assert smaller.reason == "goal_in_collision"
+
+
+def test_goal_backoff_does_not_rescue_a_goal_deep_inside_an_object(free_scene):
+    """3 cm below the table top, 1 cm of backoff is not enough: still ``goal_in_collision``, robot unmoved."""
+    from act3d.sim.planner import PlannerConfig
+
+    free_scene.reset_robot()
+    ex = KeyposeExecutor(free_scene, PlannerConfig(goal_backoff=0.01), seed=0)
+    ex.reset(0)
+    before = free_scene.arm_q()
+    res = ex.execute(Keypose(np.array([0.5, 0.0, TABLE_TOP_Z - 0.03]), top_down_quat(0.0), True))
+    assert not res.success and res.reason == "goal_in_collision" and res.backoff == 0.0
+    assert np.allclose(free_scene.arm_q(), before, atol=1e-3)

@@ -6,7 +6,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from act3d.cli.sim import RAY_HELP
+from act3d.cli.sim import GOAL_BACKOFF_HELP, RAY_HELP
 from act3d.sim.render_quality import RENDER_QUALITIES
 from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
 
@@ -19,7 +19,7 @@ def _run(args) -> int:
     command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None
     result = benchmark(args.out, tasks, args.demos, args.config, args.set, args.episodes, args.runs, args.workers,
                        args.seed, args.max_keyposes, command=command, procs=args.procs, ray_address=args.ray,
-                       render_quality=args.render_quality)
+                       render_quality=args.render_quality, goal_backoff=args.goal_backoff)
     print((Path(args.out) / "report.md").read_text())
     print(f"total {format_duration(result['seconds']['total'])}; report: {Path(args.out) / 'report.md'}")
     return 0
@@ -44,4 +44,5 @@ def register(subparsers) -> None:
     p.add_argument("--render-quality", default="full", choices=tuple(RENDER_QUALITIES),
                    help="renderer preset of the demos and the evaluation (act3d sim demos --render-quality; "
                         "default full)")
+    p.add_argument("--goal-backoff", type=float, default=0.0, metavar="METRES", help=GOAL_BACKOFF_HELP)
     p.set_defaults(func=_run)

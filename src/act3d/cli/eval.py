@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from act3d.cli.sim import RAY_HELP
+from act3d.cli.sim import GOAL_BACKOFF_HELP, RAY_HELP
 from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
 
 
@@ -16,7 +16,7 @@ def _run(args) -> int:
         args.checkpoint, parse_tasks(args.tasks), args.out, episodes=args.episodes, runs=args.runs, seed=args.seed,
         workers=args.workers, num_ghost_points=args.ghost_points, camera_noise=args.camera_noise, videos=args.videos,
         image_size=args.image_size, max_keyposes=args.max_keyposes, stop_on_repeat=not args.no_early_stop,
-        device=args.device, ray_address=args.ray,
+        device=args.device, ray_address=args.ray, goal_backoff=args.goal_backoff,
     )
     print(markdown_table(report["summary"]))
     print(failure_table(report["summary"]))
@@ -43,6 +43,7 @@ def register(subparsers) -> None:
     p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most")
     p.add_argument("--no-early-stop", action="store_true",
                    help="do not end an episode when the policy repeats a keypose that changed nothing")
+    p.add_argument("--goal-backoff", type=float, default=0.0, metavar="METRES", help=GOAL_BACKOFF_HELP)
     p.add_argument("--videos", action="store_true", help="write a GIF per episode")
     p.add_argument("--out", default="outputs/eval", help="output folder")
     p.set_defaults(func=_run)

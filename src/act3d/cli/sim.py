@@ -11,15 +11,20 @@ from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
 
 RAY_HELP = ("episodes as Ray tasks on a cluster: 'auto' (the running one), 'local' (a new one on this machine), "
             "HOST:PORT or ray://HOST:10001; default: --workers local processes (docs/scale.md)")
+GOAL_BACKOFF_HELP = ("executor option, off by default: retry a keypose where the gripper collides moved back along "
+                     "the gripper's approach axis, in 2.5 mm steps up to this many metres (e.g. 0.01); the results "
+                     "count the keyposes it moved")
 
 
 def _env_config(args):
     from act3d.sim.env import EnvConfig
+    from act3d.sim.planner import PlannerConfig
 
     if args.image_size < 16:
         raise ConfigError(f"--image-size must be >= 16, got {args.image_size}")
     return EnvConfig(image_size=args.image_size, camera_noise=getattr(args, "camera_noise", 0.0),
-                     render_quality=args.render_quality)
+                     render_quality=args.render_quality,
+                     planner=PlannerConfig(goal_backoff=getattr(args, "goal_backoff", 0.0)))
 
 
 def _list(args) -> int:
@@ -86,10 +91,11 @@ def _eval(args) -> int:
         policy, parse_tasks(args.tasks), args.episodes, args.seed, args.workers, args.max_keyposes, _env_config(args),
         args.video_dir, cameras=not args.no_cameras, annotate=keypose_video_frame, ray_address=args.ray,
     )
-    print(f"{'task':<26}{'success':>9}{'planner fail':>14}{'policy fail':>13}  per variation")
+    print(f"{'task':<26}{'success':>9}{'planner fail':>14}{'policy fail':>13}{'backed off':>12}  per variation")
     for task, r in res["tasks"].items():
         per_var = " ".join(f"{v}:{x['successes']}/{x['episodes']}" for v, x in r["variations"].items())
-        print(f"{task:<26}{r['success_rate']:>9.1%}{r['planner_failures']:>14}{r['policy_failures']:>13}  {per_var}")
+        print(f"{task:<26}{r['success_rate']:>9.1%}{r['planner_failures']:>14}{r['policy_failures']:>13}"
+              f"{r['backed_off_keyposes']:>12}  {per_var}")
     print(f"mean success {res['mean_success_rate']:.1%}")
     if args.out:
         with open(args.out, "w") as f:
@@ -128,6 +134,7 @@ def register(subparsers) -> None:
     e.add_argument("--policy", default="expert", help="'expert' or 'package.module:factory' (factory(env) -> policy)")
     e.add_argument("--max-keyposes", type=int, default=25, help="decisions per episode (default 25)")
     e.add_argument("--camera-noise", type=float, default=0.0, help="std (m) of random camera displacement")
+    e.add_argument("--goal-backoff", type=float, default=0.0, metavar="METRES", help=GOAL_BACKOFF_HELP)
     e.add_argument("--video-dir", default=None, help="write one GIF per episode here")
     e.add_argument("--no-cameras", action="store_true", help="do not render (privileged policies only)")
     e.add_argument("--out", default=None, help="write the full results as JSON here")

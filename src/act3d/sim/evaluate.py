@@ -99,7 +99,7 @@ def _episode(job: tuple[str, int, int]) -> dict:
     record = {
         "task": task, "seed": seed, "variation": variation, "instruction": env.instruction, "success": env.success,
         "keyposes": len(keyposes), "planner_failures": sum(r in PLANNER_FAILURES for r in reasons),
-        "failure_reasons": reasons, "stop": stop,
+        "failure_reasons": reasons, "backed_off": sum(r.backoff > 0 for r in results), "stop": stop,
         "failure": None if env.success else categorise(
             task, expert, objects, keyposes, [None if r.success else r.reason for r in results]),
         "seconds": {k: round(v, 3) for k, v in seconds.items()},
@@ -136,11 +136,12 @@ def evaluate(
     the episodes, or Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.workers.run_jobs`).
 
     Returns ``{"tasks": {task: {"episodes", "successes", "success_rate", "planner_failures",
-    "policy_failures", "planner_failed_keyposes", "failure_categories": {category: count},
+    "policy_failures", "planner_failed_keyposes", "failure_categories": {category: count}, "backed_off_keyposes",
     "stopped_early", "seconds_per_episode", "variations": {v: {"episodes", "successes", "success_rate"}}}},
     "mean_success_rate", "episodes": [per-episode records], "seed", "stop_on_repeat"}``.
     A failed episode counts as a planner failure when any of its keyposes failed in the planner.
-    An episode record has ``stop`` (``success``, ``max_keyposes`` or ``repeated_keypose``), ``failure``
+    An episode record has ``backed_off`` (keyposes executed moved back by ``PlannerConfig.goal_backoff``),
+    ``stop`` (``success``, ``max_keyposes`` or ``repeated_keypose``), ``failure``
     (:func:`act3d.sim.failures.categorise`'s result, None on success) and ``seconds`` (wall time of the
     policy, of executing keyposes, and of reset + observations).
     """
@@ -177,6 +178,7 @@ def evaluate(
             "episodes": len(rs), "successes": ok, "success_rate": ok / len(rs),
             "planner_failures": planner_failed, "policy_failures": len(fails) - planner_failed,
             "planner_failed_keyposes": sum(r["planner_failures"] for r in rs), "failure_categories": categories,
+            "backed_off_keyposes": sum(r["backed_off"] for r in rs),
             "stopped_early": sum(r["stop"] == "repeated_keypose" for r in rs),
             "seconds_per_episode": float(np.mean([sum(r["seconds"].values()) for r in rs])),
             "variations": variations,

@@ -4,6 +4,10 @@ keypose -> IK -> straight line or RRTConnect -> joint tracking -> open/close the
 Each keypose is executed as an arm motion followed, if the gripper command changes, by one gripper
 actuation recorded as a single control step (so the keypose rule sees the gripper change right
 after the arm comes to rest). Failures are returned, never raised.
+
+Option ``PlannerConfig.goal_backoff`` (metres, 0 = off): a goal where the gripper collides is retried
+moved back along the gripper's approach axis, in ``goal_backoff_step`` steps up to ``goal_backoff``;
+the result's ``backoff`` says how far the executed goal was moved.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from act3d.geometry import is_unit_quat, quat_angle, quat_normalize
+from act3d.geometry import is_unit_quat, quat_angle, quat_normalize, quat_to_matrix
 from act3d.sim.controller import ControlConfig, JointController, TimedPath
 from act3d.sim.planner import MotionPlanner, PlannerConfig, PlanningError
 from act3d.sim.scene import Scene
@@ -25,7 +29,8 @@ class ExecutionResult:
     """Outcome of one keypose. ``reason`` (None on success): ``invalid_keypose``, ``ik_failed``,
     ``goal_in_collision``, ``no_path`` (planner failures) or ``tracking_error``.
     ``planner``: ``line``, ``joint_line``, ``rrt`` or ``none`` (no arm motion). Final errors in
-    metres / radians."""
+    metres / radians, from the executed goal: the keypose's, or that moved back by ``backoff`` metres
+    along the gripper's approach axis (``PlannerConfig.goal_backoff``)."""
 
     success: bool
     reason: str | None = None
@@ -33,6 +38,17 @@ class ExecutionResult:
     control_steps: int = 0
     position_error: float = float("nan")
     rotation_error: float = float("nan")
+    backoff: float = 0.0
+
+
+def backoff_distances(goal_backoff: float, step: float) -> list[float]:
+    """Distances (metres) a colliding goal is retried at: ``step``, ``2 * step``, ... up to ``goal_backoff``
+    (``goal_backoff`` itself last when it is not a multiple of ``step``); [] when ``goal_backoff`` is 0."""
+    n = int(np.floor(goal_backoff / step + 1e-9))
+    out = [step * (i + 1) for i in range(n)]
+    if goal_backoff > 0 and (not out or goal_backoff - out[-1] > 1e-9):
+        out.append(goal_backoff)
+    return out
 
 
 class KeyposeExecutor:
@@ -70,13 +86,14 @@ class KeyposeExecutor:
             return ExecutionResult(False, "invalid_keypose")
         quat = quat_normalize(quat)
         self.ignore_collisions = bool(keypose.ignore_collisions)
-        steps, planner = 0, "none"
+        steps, planner, backoff = 0, "none", 0.0
         p0, q0 = self.scene.ee_pose()
         if np.linalg.norm(pos - p0) > 1e-3 or quat_angle(q0, quat) > np.deg2rad(0.5):
             try:
-                path, planner = self.planner.plan(pos, quat, self.ignore_collisions, self.held_body())
+                path, planner, backoff = self._plan(pos, quat)
             except PlanningError as err:
                 return ExecutionResult(False, err.reason)
+            pos = pos - backoff * quat_to_matrix(quat)[:, 2]
             cfg = self.controller.config
             vmax = cfg.contact_velocity if self.ignore_collisions else cfg.max_velocity
             steps += self.controller.track(TimedPath(path, vmax, cfg.max_acceleration), self._step_done)
@@ -88,7 +105,27 @@ class KeyposeExecutor:
         p, q = self.scene.ee_pose()
         perr, rerr = float(np.linalg.norm(p - pos)), float(quat_angle(q, quat))
         ok = perr < self.tracking_tol[0] and rerr < self.tracking_tol[1]
-        return ExecutionResult(ok, None if ok else "tracking_error", planner, steps, perr, rerr)
+        return ExecutionResult(ok, None if ok else "tracking_error", planner, steps, perr, rerr, backoff)
+
+    def _plan(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, str, float]:
+        """(joint path, planner method, backoff in metres) to the pose, or to it moved back along the
+        approach axis when the gripper collides there and ``goal_backoff`` allows; raises
+        :class:`PlanningError` with the first attempt's reason when nothing plans."""
+        cfg, held = self.planner.config, self.held_body()
+        try:
+            return (*self.planner.plan(pos, quat, self.ignore_collisions, held), 0.0)
+        except PlanningError as err:
+            first = err
+            if err.reason != "goal_in_collision":
+                raise
+        approach = quat_to_matrix(quat)[:, 2]
+        for d in backoff_distances(cfg.goal_backoff, cfg.goal_backoff_step):
+            try:
+                return (*self.planner.plan(pos - d * approach, quat, self.ignore_collisions, held), d)
+            except PlanningError as err:
+                if err.reason != "goal_in_collision":
+                    break  # backed off far enough to clear the collision, but no path or no IK: stop here
+        raise first
 
     def held_body(self) -> int | None:
         """A free body pinched by both fingers (the gripper closed), else None."""

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from act3d.errors import Act3DError
+from act3d.errors import Act3DError, ConfigError
 from act3d.geometry import quat_angle
 from act3d.sim.ik import SiteIK
 from act3d.sim.scene import ARM_JOINTS, FINGER_JOINTS, GRIP_SITE, HOME_QPOS, Scene, joint_ids, robot_model
@@ -31,7 +31,13 @@ class PlanningError(Act3DError):
 
 @dataclass
 class PlannerConfig:
-    """Tolerances (metres / radians), budgets and resolutions."""
+    """Tolerances (metres / radians), budgets and resolutions.
+
+    ``goal_backoff`` (metres, 0 = off) is an executor option, off by default everywhere: when the gripper
+    collides at a keypose's goal (``goal_in_collision``), :class:`~act3d.sim.executor.KeyposeExecutor`
+    retries the goal moved back along the gripper's approach axis (its z axis, away from the fingertips)
+    in steps of ``goal_backoff_step`` up to ``goal_backoff``, and executes the first that plans. It is meant
+    for a policy's predictions a few millimetres inside an object (demos are recorded with it off)."""
 
     ik_position_tol: float = 1e-3
     ik_rotation_tol: float = 1e-2
@@ -53,6 +59,14 @@ class PlannerConfig:
     limit_margin: float = 0.03  # radians kept clear of the joint limits (MuJoCo's limits are soft)
     preferred_clearance: float = 0.15  # radians: IK goals closer to a joint limit rank last
     line_clearance: float = 0.03  # radians: a straight line coming closer to a joint limit is rejected
+    goal_backoff: float = 0.0
+    goal_backoff_step: float = 0.0025
+
+    def __post_init__(self):
+        if not (np.isfinite(self.goal_backoff) and self.goal_backoff >= 0):
+            raise ConfigError(f"goal_backoff: must be >= 0 metres (0 = off), got {self.goal_backoff}")
+        if not (np.isfinite(self.goal_backoff_step) and self.goal_backoff_step > 0):
+            raise ConfigError(f"goal_backoff_step: must be > 0 metres, got {self.goal_backoff_step}")
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:

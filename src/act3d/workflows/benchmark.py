@@ -57,7 +57,7 @@ def demo_counts(path: Path) -> dict[str, int]:
 
 def prepare_demos(
     folder: Path, tasks: list[str], demos: int, image_size: int, workers: int, ray_address: str | None = None,
-    render_quality: str = DEFAULT_RENDER_QUALITY,
+    render_quality: str = DEFAULT_RENDER_QUALITY, goal_backoff: float = 0.0,
 ) -> dict:
     """Record the demos into ``folder/demos.hdf5`` (in ``workers`` processes, or as Ray tasks on the
     cluster at ``ray_address``) or reuse them (see the module docstring).
@@ -110,13 +110,16 @@ def benchmark(
     out: str | Path, tasks: list[str], demos: int = 100, config: str = "cpu-quickstart",
     overrides: list[str] | None = None, episodes: int = 25, runs: int = 3, workers: int = 2, seed: int = 0,
     max_keyposes: int = 25, command: str | None = None, procs: int = 1, ray_address: str | None = None,
-    render_quality: str = DEFAULT_RENDER_QUALITY,
+    render_quality: str = DEFAULT_RENDER_QUALITY, goal_backoff: float = 0.0,
 ) -> dict:
     """Demos -> training -> evaluation -> report (see the module docstring). Returns what
     ``benchmark.json`` holds: ``settings``, ``seconds`` per phase, ``demos``, ``checkpoint``, ``summary``.
     ``ray_address``: record and evaluate the episodes as Ray tasks there (:func:`act3d.sim.workers.run_jobs`)
     instead of in ``workers`` local processes; training is unchanged. ``render_quality``: the demos' renderer
-    preset (:mod:`act3d.sim.render_quality`); the evaluation renders with the checkpoint's, which is the same."""
+    preset (:mod:`act3d.sim.render_quality`); the evaluation renders with the checkpoint's, which is the same.
+    ``goal_backoff``: the evaluation's executor option (metres, 0 = off; :func:`evaluate_checkpoint`); the
+    experts record the demos without it."""
+    from act3d.sim.planner import PlannerConfig
     from act3d.train.checkpoint import latest_checkpoint
     from act3d.train.config import load_train_config
     from act3d.train.local_processes import train_in_processes
@@ -127,6 +130,7 @@ def benchmark(
         _check(name, value)
     _check("--seed", seed, 0)
     check_render_quality(render_quality, "--render-quality")
+    PlannerConfig(goal_backoff=goal_backoff)  # refuses a negative goal_backoff before any work
     if not tasks:
         raise ConfigError("--tasks: no task given")
     out = Path(out)
@@ -144,7 +148,7 @@ def benchmark(
     out.mkdir(parents=True, exist_ok=True)
     settings = {"command": command, "tasks": tasks, "demos": demos, "config": config, "overrides": overrides,
                 "episodes": episodes, "runs": runs, "workers": workers, "seed": seed, "max_keyposes": max_keyposes,
-                "procs": procs, "ray": ray_address, "render_quality": render_quality,
+                "procs": procs, "ray": ray_address, "render_quality": render_quality, "goal_backoff": goal_backoff,
                 "optim.steps": train_config.optim.steps, "image_size": train_config.data.image_size[0]}
     seconds: dict[str, float] = {}
     begin = time.time()
@@ -162,7 +166,8 @@ def benchmark(
 
     start = _phase(3, f"evaluating {result.checkpoint}: {runs} run(s) x {episodes} episodes x {len(tasks)} task(s)")
     report = evaluate_checkpoint(result.checkpoint, tasks, out / "eval", episodes=episodes, runs=runs, seed=seed,
-                                 workers=workers, max_keyposes=max_keyposes, ray_address=ray_address)
+                                 workers=workers, max_keyposes=max_keyposes, ray_address=ray_address,
+                                 goal_backoff=goal_backoff)
     seconds["eval"] = _done(3, start)
 
     start = _phase(4, f"report -> {out / 'report.md'}")
@@ -184,6 +189,8 @@ def markdown_report(result: dict) -> str:
     overrides = " with " + " ".join(f"`{o}`" for o in s["overrides"]) if s["overrides"] else ""
     early = "on" if result["stop_on_repeat"] else "off"
     runner = f"Ray tasks (--ray {s['ray']})" if s.get("ray") else f"{s['workers']} worker(s)"
+    backoff = s.get("goal_backoff", 0.0)
+    backoff = f"goal backoff {1000 * backoff:g} mm" if backoff > 0 else "goal backoff off"
     lines = [
         "# act3d benchmark", "",
         f"Command: `{s['command']}`" if s["command"] else "", "",
@@ -196,7 +203,7 @@ def markdown_report(result: dict) -> str:
         f"| training steps | {result['train_step']} (checkpoint `{result['checkpoint']}`) |",
         f"| image size, render quality | {s['image_size']} px, {s.get('render_quality', 'full')} |",
         f"| evaluation | {s['runs']} run(s) x {s['episodes']} episodes per task, seed {s['seed']}, "
-        f"at most {s['max_keyposes']} keyposes, early stop on repeated keyposes {early}, "
+        f"at most {s['max_keyposes']} keyposes, early stop on repeated keyposes {early}, {backoff}, "
         f"{runner} |", "",
         "| phase | wall time |", "|---|---|",
         f"| demos | {format_duration(t['demos'])} |", f"| training | {format_duration(t['train'])} |",

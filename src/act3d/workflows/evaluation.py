@@ -10,6 +10,11 @@ The policy runs on ``device`` in every worker process: ``cpu``, ``cuda`` (refuse
 this machine has no CUDA) or ``auto`` (CUDA where the worker process sees it, else the CPU; the choice
 for a Ray cluster whose head node has no GPU). Episodes run in local processes or as Ray tasks
 (``ray_address``, :func:`act3d.sim.workers.run_jobs`).
+
+``goal_backoff`` (metres, 0 = off, the default) is the executor option ``PlannerConfig.goal_backoff``: a
+predicted keypose where the gripper collides is retried moved back along the gripper's approach axis, up to
+that distance. The report states the setting and how many keyposes it moved; the demos are recorded with it
+off, and the scripted experts pass with it on (README, "Goal backoff").
 """
 
 from __future__ import annotations
@@ -73,7 +78,7 @@ _LOADED: dict = {}
 
 def summarize_runs(runs: list[dict]) -> dict:
     """Per task: mean and std (over runs) of the success rate; planner and policy failures, failure
-    categories and early stops summed over runs; mean seconds per episode; overall mean."""
+    categories, early stops and backed-off keyposes summed over runs; mean seconds per episode; overall mean."""
     tasks = list(runs[0]["tasks"])
     summary = {}
     for t in tasks:
@@ -90,6 +95,7 @@ def summarize_runs(runs: list[dict]) -> dict:
             "policy_failures": sum(r["tasks"][t]["policy_failures"] for r in runs),
             "failure_categories": categories,
             "stopped_early": sum(r["tasks"][t].get("stopped_early", 0) for r in runs),
+            "backed_off_keyposes": sum(r["tasks"][t].get("backed_off_keyposes", 0) for r in runs),
             "seconds_per_episode": statistics.fmean(r["tasks"][t].get("seconds_per_episode", 0.0) for r in runs),
         }
     means = [r["mean_success_rate"] for r in runs]
@@ -169,25 +175,27 @@ def evaluate_checkpoint(
     checkpoint: str | os.PathLike, tasks: list[str], out_dir: str | os.PathLike, episodes: int = 25, runs: int = 1,
     seed: int = 0, workers: int = 1, num_ghost_points: int | None = None, camera_noise: float = 0.0,
     videos: bool = False, image_size: int | None = None, max_keyposes: int = 25, stop_on_repeat: bool = True,
-    device: str = "cpu", ray_address: str | None = None,
+    device: str = "cpu", ray_address: str | None = None, goal_backoff: float = 0.0,
 ) -> dict:
     """Evaluate a checkpoint; write results.json, report.md, success.png into ``out_dir``; return the results.
-    Prints each run's time and the estimated time left (from the seconds per episode so far). ``device``
-    and ``ray_address``: see the module docstring."""
+    Prints each run's time and the estimated time left (from the seconds per episode so far). ``device``,
+    ``ray_address`` and ``goal_backoff`` (metres): see the module docstring."""
     from act3d.model import Act3DConfig
     from act3d.sim.env import EnvConfig
     from act3d.sim.evaluate import evaluate
+    from act3d.sim.planner import PlannerConfig
     from act3d.sim.render_quality import checkpoint_render_quality
     from act3d.viz.project import keypose_video_frame
 
     if runs < 1:
         raise ConfigError(f"runs must be >= 1, got {runs}")
+    planner = PlannerConfig(goal_backoff=goal_backoff)  # refuses a negative goal_backoff, naming it
     check_device(device)
     path = resolve_pretrained_model(checkpoint)
     model_config = Act3DConfig.load(path / "config.json")
     size = image_size or int(model_config.extra.get("image_size", [128])[0])
     quality = checkpoint_render_quality(model_config.extra)
-    config = EnvConfig(image_size=size, camera_noise=camera_noise, render_quality=quality)
+    config = EnvConfig(image_size=size, camera_noise=camera_noise, render_quality=quality, planner=planner)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results, start = [], time.time()
@@ -209,13 +217,15 @@ def evaluate_checkpoint(
               "ray": ray_address, "device": device,
               "num_ghost_points": num_ghost_points or model_config.num_ghost_points_eval,
               "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
-              "max_keyposes": max_keyposes,
+              "max_keyposes": max_keyposes, "goal_backoff": goal_backoff,
               "stop_on_repeat": stop_on_repeat, "seconds": round(time.time() - start, 1),
               "summary": summary, "results": results}
     write_text(out / "results.json", json.dumps(report, indent=2, default=str))
     early = "on" if stop_on_repeat else "off"
+    backed_off = sum(s["backed_off_keyposes"] for s in summary["tasks"].values())
+    backoff = (f"{1000 * goal_backoff:g} mm ({backed_off} keyposes moved back)" if goal_backoff > 0 else "off")
     write_text(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary)
-               + f"\nRender quality: {quality}. Early stop on repeated keyposes: {early}; "
+               + f"\nRender quality: {quality}. Early stop on repeated keyposes: {early}. Goal backoff: {backoff}; "
                f"wall time {report['seconds']:.0f} s.\n\n"
                + "## Failure categories (failed episodes, all runs)\n\n" + failure_table(summary)
                + category_definitions())
