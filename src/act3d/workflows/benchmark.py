@@ -57,7 +57,7 @@ def demo_counts(path: Path) -> dict[str, int]:
 
 def prepare_demos(
     folder: Path, tasks: list[str], demos: int, image_size: int, workers: int, ray_address: str | None = None,
-    render_quality: str = DEFAULT_RENDER_QUALITY, goal_backoff: float = 0.0,
+    render_quality: str = DEFAULT_RENDER_QUALITY,
 ) -> dict:
     """Record the demos into ``folder/demos.hdf5`` (in ``workers`` processes, or as Ray tasks on the
     cluster at ``ray_address``) or reuse them (see the module docstring).
