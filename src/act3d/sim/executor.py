@@ -90,10 +90,9 @@ class KeyposeExecutor:
         p0, q0 = self.scene.ee_pose()
         if np.linalg.norm(pos - p0) > 1e-3 or quat_angle(q0, quat) > np.deg2rad(0.5):
             try:
-                path, planner, backoff = self._plan(pos, quat)
+                path, planner, pos, backoff = self._plan(pos, quat)
             except PlanningError as err:
                 return ExecutionResult(False, err.reason)
-            pos = pos - backoff * quat_to_matrix(quat)[:, 2]
             cfg = self.controller.config
             vmax = cfg.contact_velocity if self.ignore_collisions else cfg.max_velocity
             steps += self.controller.track(TimedPath(path, vmax, cfg.max_acceleration), self._step_done)
@@ -107,21 +106,23 @@ class KeyposeExecutor:
         ok = perr < self.tracking_tol[0] and rerr < self.tracking_tol[1]
         return ExecutionResult(ok, None if ok else "tracking_error", planner, steps, perr, rerr, backoff)
 
-    def _plan(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, str, float]:
-        """(joint path, planner method, backoff in metres) to the pose, or to it moved back along the
-        approach axis when the gripper collides there and ``goal_backoff`` allows; raises
+    def _plan(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, str, np.ndarray, float]:
+        """(joint path, planner method, executed goal position (3,) in metres, backoff in metres) to the
+        pose, or to it moved back along the approach axis when the gripper collides there and
+        ``goal_backoff`` allows; raises
         :class:`PlanningError` with the first attempt's reason when nothing plans."""
         cfg, held = self.planner.config, self.held_body()
         try:
-            return (*self.planner.plan(pos, quat, self.ignore_collisions, held), 0.0)
+            return (*self.planner.plan(pos, quat, self.ignore_collisions, held), pos, 0.0)
         except PlanningError as err:
             first = err
             if err.reason != "goal_in_collision":
                 raise
         approach = quat_to_matrix(quat)[:, 2]
         for d in backoff_distances(cfg.goal_backoff, cfg.goal_backoff_step):
+            goal = pos - d * approach
             try:
-                return (*self.planner.plan(pos - d * approach, quat, self.ignore_collisions, held), d)
+                return (*self.planner.plan(goal, quat, self.ignore_collisions, held), goal, d)
             except PlanningError as err:
                 if err.reason != "goal_in_collision":
                     break  # backed off far enough to clear the collision, but no path or no IK: stop here
