@@ -4,7 +4,15 @@ import torch
 from fixtures_data import BOX_CENTER, BOX_HALF, BOX_HEIGHT, make_demo
 
 from act3d import geometry
-from act3d.data.augment import AugmentConfig, augment_batch, augment_sample, rescale_crop, yaw_rotate
+from act3d.data.augment import (
+    AugmentConfig,
+    augment_batch,
+    augment_sample,
+    rescale_crop,
+    yaw_outside_fraction,
+    yaw_rotate,
+)
+from act3d.data.bounds import WorkspaceBounds
 from act3d.data.dataset import KeyposeDataset, collate
 from act3d.data.schema import DataError
 from act3d.data.store import DemoWriter
@@ -105,3 +113,56 @@ def test_config_errors():
         AugmentConfig(max_yaw=0.2)
     with pytest.raises(DataError, match="scale_range"):
         AugmentConfig(scale_range=(1.2, 0.8))
+
+
+BOX = WorkspaceBounds(lower=[0.2, -0.3, 0.0], upper=[0.6, 0.1, 0.5])  # centre (0.4, -0.1, 0.25)
+
+
+def test_yaw_outside_fraction_centre_stays_corner_leaves_at_every_nonzero_yaw():
+    centre, corner = BOX.center, np.array([0.6 - 1e-6, 0.1 - 1e-6, 0.3])  # a micrometre inside
+    assert yaw_outside_fraction(centre[None], BOX, 0.5) == 0.0
+    # a corner leaves the box for every yaw but 0, the middle of 21 evenly spaced angles
+    assert yaw_outside_fraction(corner[None], BOX, 0.5, num_angles=21) == pytest.approx(20 / 21)
+    assert yaw_outside_fraction(corner[None], BOX, 0.0) == 0.0
+    # 5 cm from the centre in a box 20 cm from centre to edge: inside for any yaw
+    near = BOX.center + np.array([0.05, 0.0, 0.0])
+    assert yaw_outside_fraction(np.stack([near, centre]), BOX, np.pi) == 0.0
+
+
+def test_yaw_outside_fraction_agrees_with_the_augmentation_it_predicts():
+    points = np.array([[0.58, 0.05, 0.2], [0.3, -0.2, 0.1], [0.21, 0.09, 0.4]])
+    for yaw in (0.1, 0.3, 0.5):
+        moved = [yaw_rotate({"xyz": torch.zeros(1, 3, 1, 1), "valid": torch.ones(1, 1, 1, dtype=torch.bool),
+                             "ee_position": torch.tensor(p), "target_position": torch.tensor(p),
+                             "ee_quat": torch.tensor([0.0, 0, 0, 1]), "target_quat": torch.tensor([0.0, 0, 0, 1])},
+                            -yaw, BOX.center)["target_position"].numpy() for p in points]
+        expected = np.mean(~BOX.contains(np.stack(moved)))
+        # one angle: np.linspace(-yaw, yaw, 1) is [-yaw]
+        assert yaw_outside_fraction(points, BOX, yaw, num_angles=1) == pytest.approx(expected)
+
+
+def test_yaw_outside_fraction_rejects_bad_input():
+    with pytest.raises(DataError, match="points"):
+        yaw_outside_fraction(np.zeros((4, 2)), BOX, 0.5)
+    with pytest.raises(DataError, match="points"):
+        yaw_outside_fraction(np.full((1, 3), np.nan), BOX, 0.5)
+    with pytest.raises(DataError, match="max_yaw"):
+        yaw_outside_fraction(np.zeros((1, 3)), BOX, -0.1)
+    with pytest.raises(DataError, match="num_angles"):
+        yaw_outside_fraction(np.zeros((1, 3)), BOX, 0.1, num_angles=0)
+
+
+def test_inspect_prints_the_share_of_targets_a_yaw_moves_out_and_refuses_a_negative_yaw(tmp_path, capsys):
+    from act3d.cli import main
+
+    path = tmp_path / "demos.hdf5"
+    with DemoWriter(path) as w:
+        w.append(make_demo(task="reach", size=16))
+    assert main(["data", "inspect", str(path), "--max-yaw", "3.0"]) == 0
+    out = capsys.readouterr().out
+    assert "keypose targets outside the workspace box under a yaw in +-3.0 rad" in out
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("reach:") and "keyposes" in ln)
+    share = float(line.split(":")[1].split("%")[0])
+    assert 0.0 < share <= 100.0  # turning a whole scene by up to 3 rad moves some target out of a tight box
+    assert main(["data", "inspect", str(path), "--max-yaw", "-0.5"]) == 2
+    assert "--max-yaw: must be >= 0" in capsys.readouterr().err

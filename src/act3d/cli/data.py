@@ -14,6 +14,11 @@ def register(subparsers) -> None:
     p.add_argument(
         "--margin", type=float, default=0.04, help="workspace-bounds margin in metres (default 0.04)"
     )
+    p.add_argument(
+        "--max-yaw", type=float, default=0.0,
+        help="also print, per task, the share of keypose targets that a yaw rotation in [-MAX_YAW, MAX_YAW] "
+        "radians about the workspace centre (training's data.max_yaw) moves out of the workspace box",
+    )
     p.set_defaults(func=_inspect)
 
     p = sub.add_parser("validate", help="check a demo file; one line per problem, exit code 1 if any")
@@ -61,8 +66,11 @@ def _inspect(args: argparse.Namespace) -> int:
     from collections import defaultdict
 
     from act3d.data.bounds import compute_bounds
+    from act3d.data.schema import DataError
     from act3d.data.store import DemoReader
 
+    if not args.max_yaw >= 0:  # NaN too
+        raise DataError(f"--max-yaw: must be >= 0 radians, got {args.max_yaw}")
     with DemoReader(args.file) as reader:
         print(f"{args.file}: {len(reader)} demos, tasks: {', '.join(reader.tasks()) or '-'}")
         variations: dict[str, set[int]] = defaultdict(set)
@@ -82,7 +90,24 @@ def _inspect(args: argparse.Namespace) -> int:
             print(f"workspace bounds (margin {args.margin} m): lower {lo} upper {hi}")
             for task, b in bounds.tasks.items():
                 print(f"  {task}: lower {_fmt(b.lower)} upper {_fmt(b.upper)}")
+            if args.max_yaw > 0:
+                _print_yaw_outside(reader, bounds, args.max_yaw)
     return 0
+
+
+def _print_yaw_outside(reader, bounds, max_yaw: float) -> None:
+    import numpy as np
+
+    from act3d.data.augment import yaw_outside_fraction
+
+    targets: dict[str, list] = {}
+    for view in reader:
+        targets.setdefault(view.task, []).append(np.asarray(view.step("ee_position"))[view.keypose_indices])
+    print(f"keypose targets outside the workspace box under a yaw in +-{max_yaw} rad about its centre:")
+    for task, points in sorted(targets.items()):
+        points = np.concatenate(points)
+        share = yaw_outside_fraction(points, bounds, max_yaw) if len(points) else 0.0
+        print(f"  {task}: {100 * share:.1f}% of {len(points)} keyposes")
 
 
 def _fmt(v) -> str:

@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from act3d import geometry
+from act3d.data.bounds import WorkspaceBounds
 from act3d.data.schema import DataError
 
 
@@ -109,6 +110,24 @@ def yaw_rotate(sample: dict, yaw: float, center) -> dict:
     for key in ("ee_quat", "target_quat"):
         out[key] = _rotate_quat(sample[key], yaw)
     return out
+
+
+def yaw_outside_fraction(points: np.ndarray, bounds: WorkspaceBounds, max_yaw: float, num_angles: int = 21) -> float:
+    """Share of ``points`` (N, 3) metres that leave ``bounds`` when rotated about the vertical axis through
+    the box centre, averaged over ``num_angles`` yaws evenly spaced in [-max_yaw, max_yaw] radians: the
+    expected share of keypose targets that the yaw augmentation (centred on the workspace) moves out of the
+    workspace box, where the ghost points cannot reach them."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0 or not np.all(np.isfinite(p)):
+        raise DataError(f"yaw_outside_fraction: points must be finite (N, 3) with N >= 1, got shape {p.shape}")
+    if not np.isfinite(max_yaw) or max_yaw < 0:
+        raise DataError(f"yaw_outside_fraction: max_yaw must be >= 0 radians, got {max_yaw}")
+    if num_angles < 1:
+        raise DataError(f"yaw_outside_fraction: num_angles must be >= 1, got {num_angles}")
+    c = bounds.center
+    outside = [~bounds.contains((p - c) @ geometry.quat_to_matrix(geometry.yaw_quat(y)).T + c)
+               for y in np.linspace(-max_yaw, max_yaw, num_angles)]
+    return float(np.mean(outside))
 
 
 def augment_sample(sample: dict, config: AugmentConfig, generator: torch.Generator) -> dict:

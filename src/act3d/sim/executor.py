@@ -109,8 +109,8 @@ class KeyposeExecutor:
     def _plan(self, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, str, np.ndarray, float]:
         """(joint path, planner method, executed goal position (3,) in metres, backoff in metres) to the
         pose, or to it moved back along the approach axis when the gripper collides there and
-        ``goal_backoff`` allows; raises
-        :class:`PlanningError` with the first attempt's reason when nothing plans."""
+        ``goal_backoff`` allows; raises :class:`PlanningError` with the first attempt's reason when
+        nothing plans."""
         cfg, held = self.planner.config, self.held_body()
         try:
             return (*self.planner.plan(pos, quat, self.ignore_collisions, held), pos, 0.0)
