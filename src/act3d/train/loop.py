@@ -208,11 +208,12 @@ def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: D
     caches = _build_caches(config, data, model, d)
     if config.data.in_memory:
         _preload(data.train, data.val, data, d)
-    # buffers never change in training (frozen encoders stay in eval mode): no need to broadcast them
+    # buffers never change in training (frozen encoders stay in eval mode): no need to sync them before
+    # every forward (DDP still syncs them once at construction; they are equal on every rank then)
     ddp = model
     if d.world > 1:
         ids = [d.device.index] if d.device.type == "cuda" else None
-        ddp = DistributedDataParallel(model, device_ids=ids, broadcast_buffers=False)
+        ddp = DistributedDataParallel(model, device_ids=ids, forward_sync_buffers=False)
     batches = StepBatches(sampling_groups(data, config.data.sample_by), config.optim.batch_size, config.seed, start,
                           config.optim.steps, d.rank, d.world)
     loader = make_loader(data.train, caches[0], batches, config.data.num_workers)
