@@ -383,3 +383,37 @@ def test_put_groceries_in_cupboard_items_match_their_models_and_the_others_are_s
                 assert pos[1] > groceries.STOWED_Y - 0.1, g.name
         gaps = [np.linalg.norm(a - b) for k, a in enumerate(spots) for b in spots[k + 1:]]
         assert min(gaps) >= groceries.SPACING - 0.01
+
+
+def test_a_crowded_layout_is_started_again_instead_of_failing_and_a_complete_one_is_unchanged():
+    from act3d.sim.tasks.base import sample_positions
+
+    region, n, gap = ((0.0, 0.2), (0.0, 0.4)), 3, 0.15  # stack_cups' 20 x 40 cm region, 3 cups 15 cm apart
+    stuck = []
+    for seed in range(200):
+        try:
+            first = sample_positions(np.random.default_rng(seed), n, gap, region, restarts=0)
+        except RuntimeError:
+            stuck.append(seed)
+            continue
+        # a layout complete in its first attempt: the same positions and the same draws with restarts
+        rng = np.random.default_rng(seed)
+        again = sample_positions(rng, n, gap, region)
+        assert np.array_equal(np.stack(first), np.stack(again))
+        rng0 = np.random.default_rng(seed)
+        sample_positions(rng0, n, gap, region, restarts=0)
+        assert rng.uniform() == rng0.uniform()
+    assert stuck, "the greedy placement should get stuck for some seed in this tight region"
+    for seed in stuck:
+        points = np.stack(sample_positions(np.random.default_rng(seed), n, gap, region))
+        assert np.all((points >= [0.0, 0.0]) & (points <= [0.2, 0.4]))
+        dists = np.linalg.norm(points[:, None] - points[None], axis=-1)[np.triu_indices(n, 1)]
+        assert np.all(dists >= gap)
+
+
+def test_stack_cups_resets_on_the_evaluation_seed_whose_layout_once_got_stuck(envs):
+    env = envs["stack_cups"]
+    env.reset(1_000_032, 7, cameras=False)  # raised "could not place 3 objects 0.15 m apart" before restarts
+    a = _snapshot(env)
+    env.reset(1_000_032, 7, cameras=False)
+    assert np.array_equal(a, _snapshot(env))

@@ -96,17 +96,23 @@ def z_quat(yaw: float) -> np.ndarray:
 
 
 def sample_positions(
-    rng: np.random.Generator, n: int, min_dist: float, region=WORKSPACE, avoid=(), tries: int = 1000
+    rng: np.random.Generator, n: int, min_dist: float, region=WORKSPACE, avoid=(), tries: int = 1000,
+    restarts: int = 20,
 ) -> list[np.ndarray]:
-    """``n`` table positions (2,) at least ``min_dist`` apart (and from ``avoid`` points)."""
-    out: list[np.ndarray] = []
-    for _ in range(tries):
-        p = np.array([rng.uniform(*region[0]), rng.uniform(*region[1])])
-        if all(np.linalg.norm(p - q) >= min_dist for q in list(out) + [np.asarray(a)[:2] for a in avoid]):
-            out.append(p)
-            if len(out) == n:
-                return out
-    raise RuntimeError(f"could not place {n} objects {min_dist} m apart")
+    """``n`` table positions (2,) metres, at least ``min_dist`` apart (and from ``avoid`` points), placed one
+    by one from uniform draws in ``region``. Placed greedily, the first objects can leave no room for the
+    last: a layout not complete after ``tries`` draws is started again, up to ``restarts`` times (a layout
+    that completes in its first ``tries`` draws is the same as without restarts)."""
+    fixed = [np.asarray(a)[:2] for a in avoid]
+    for _ in range(restarts + 1):
+        out: list[np.ndarray] = []
+        for _ in range(tries):
+            p = np.array([rng.uniform(*region[0]), rng.uniform(*region[1])])
+            if all(np.linalg.norm(p - q) >= min_dist for q in out + fixed):
+                out.append(p)
+                if len(out) == n:
+                    return out
+    raise RuntimeError(f"could not place {n} objects {min_dist} m apart in {restarts + 1} layouts of {tries} draws")
 
 
 def named_and_distractor_colors(rng: np.random.Generator, variation: int, n: int) -> list[str]:
