@@ -19,9 +19,11 @@ BENCHMARK_TASKS = ["open_drawer", "pick_and_lift", "push_button", "put_block_in_
 SHIPPED = {
     "cpu-quickstart": (QUICKSTART_TASKS, QUICKSTART_TASKS, 4, 10),  # of 12; measured 96% over 225 episodes
     "cpu-benchmark": (BENCHMARK_TASKS, ["reach_target", "push_button"], 3, 4),  # of 6; measured 96% and 88%
-    # of 4; measured 3 of these 4 episodes, push_buttons 36% over 25 (the suite's mean is about 6%)
-    "cpu-peract18": (list(SUITES["peract18"]), ["push_buttons"], 4, 2),
+    # checked to load only: with a third checkpoint evaluated in the test process, the Ray tests later in the
+    # suite failed to fork Ray's daemons ("Cannot allocate memory", one clean-clone CI run)
+    "cpu-peract18": (list(SUITES["peract18"]), [], 0, 0),
 }
+SIMULATED = sorted(name for name, (_, tasks, _, _) in SHIPPED.items() if tasks)
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
@@ -35,7 +37,7 @@ def test_shipped_checkpoint_matches_the_cpu_quickstart_config(name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(SHIPPED))
+@pytest.mark.parametrize("name", SIMULATED)
 def test_shipped_checkpoint_solves_its_tasks_in_simulation(name):
     pytest.importorskip("mujoco")
     from act3d.sim.env import EnvConfig
