@@ -106,7 +106,7 @@ def _print_yaw_outside(reader, bounds, max_yaw: float) -> None:
     print(f"keypose targets outside the workspace box under a yaw in +-{max_yaw} rad about its centre:")
     for task, points in sorted(targets.items()):
         points = np.concatenate(points)
-        share = yaw_outside_fraction(points, bounds, max_yaw) if len(points) else 0.0
+        share = yaw_outside_fraction(points, bounds, max_yaw)  # every demo has >= 1 keypose (the schema)
         print(f"  {task}: {100 * share:.1f}% of {len(points)} keyposes")
 
 
