@@ -102,3 +102,5 @@ def test_tiny_benchmark_end_to_end_then_rerun_reuses_demos(tmp_path, capsys, mon
     second = capsys.readouterr().out
     assert "reused: {'reach_target': 2}" in second and "(resuming)" in second
     assert json.loads((out / "benchmark.json").read_text())["demos"]["reused"]
+    # the finished evaluation's episode is reused from eval/episodes.jsonl, not run again
+    assert json.loads((out / "eval" / "results.json").read_text())["reused_episodes"] == 1

@@ -130,6 +130,34 @@ def test_the_observation_is_reused_after_a_keypose_that_ran_no_control_step_and_
     assert not np.array_equal(seen[0][1].ee_position, seen[2][1].ee_position)
 
 
+class Counting(Hover):
+    """Hover, counting its episodes."""
+
+    def __init__(self):
+        self.episodes = 0
+
+    def reset(self):
+        self.episodes += 1
+
+
+def without_times(records: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "seconds"} for r in records]
+
+
+def test_completed_episodes_are_not_run_again_and_the_result_is_the_same():
+    whole, saved = Counting(), []
+    full = evaluate(whole, ["reach_target", "push_button"], episodes=2, max_keyposes=2, cameras=False,
+                    on_record=saved.append)
+    assert whole.episodes == 4 and saved == full["episodes"] and full["reused_episodes"] == 0
+    rest = Counting()
+    resumed = evaluate(rest, ["reach_target", "push_button"], episodes=2, max_keyposes=2, cameras=False,
+                       completed=saved[:1] + saved[2:3], on_record=saved.append)
+    assert rest.episodes == 2 and resumed["reused_episodes"] == 2 and len(saved) == 6
+    assert without_times(resumed["episodes"]) == without_times(full["episodes"])  # in job order
+    assert resumed["episodes"][0] is saved[0] and resumed["tasks"] == {
+        t: {**v, "seconds_per_episode": resumed["tasks"][t]["seconds_per_episode"]} for t, v in full["tasks"].items()}
+
+
 def test_bad_arguments_name_themselves():
     with pytest.raises(ValueError, match="unknown task"):
         evaluate(expert_factory, ["nope"], episodes=1)

@@ -16,7 +16,7 @@ def _run(args) -> int:
         args.checkpoint, parse_tasks(args.tasks), args.out, episodes=args.episodes, runs=args.runs, seed=args.seed,
         workers=args.workers, num_ghost_points=args.ghost_points, camera_noise=args.camera_noise, videos=args.videos,
         image_size=args.image_size, max_keyposes=args.max_keyposes, stop_on_repeat=not args.no_early_stop,
-        device=args.device, ray_address=args.ray, goal_backoff=args.goal_backoff,
+        device=args.device, ray_address=args.ray, goal_backoff=args.goal_backoff, resume=args.resume,
     )
     print(markdown_table(report["summary"]))
     print(failure_table(report["summary"]))
@@ -45,5 +45,8 @@ def register(subparsers) -> None:
                    help="do not end an episode when the policy repeats a keypose that changed nothing")
     p.add_argument("--goal-backoff", type=float, default=0.0, metavar="METRES", help=GOAL_BACKOFF_HELP)
     p.add_argument("--videos", action="store_true", help="write a GIF per episode")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted evaluation in --out: reuse the episodes saved in OUT/episodes.jsonl "
+                        "(refused when the checkpoint or a setting differs; tasks, episodes and runs may grow)")
     p.add_argument("--out", default="outputs/eval", help="output folder")
     p.set_defaults(func=_run)

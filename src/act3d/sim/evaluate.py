@@ -18,7 +18,7 @@ factory ``callable(env) -> policy`` (needed for privileged policies and for work
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +35,11 @@ PLANNER_FAILURES = ("ik_failed", "goal_in_collision", "no_path")
 REPEAT_POSITION_TOL = 1e-3
 REPEAT_ROTATION_TOL = np.deg2rad(1.0)
 UNCHANGED_QPOS_TOL = 1e-5
+
+
+def episode_key(record: dict) -> tuple[str, int, int]:
+    """The job an episode record belongs to: (task, simulator seed, variation)."""
+    return record["task"], record["seed"], record["variation"]
 
 
 def same_keypose(a, b) -> bool:
@@ -123,7 +128,8 @@ def _write_gif(frames: list[np.ndarray], folder: Path, record: dict) -> str:
 def evaluate(
     policy, tasks: list[str], episodes: int = 25, seed: int = 0, workers: int = 1, max_keyposes: int = 25,
     config: EnvConfig | None = None, video_dir: str | None = None, cameras: bool = True, stop_on_repeat: bool = True,
-    annotate: Callable | None = None, ray_address: str | None = None,
+    annotate: Callable | None = None, ray_address: str | None = None, completed: Sequence[dict] = (),
+    on_record: Callable[[dict], None] | None = None,
 ) -> dict:
     """Run ``policy`` (object or factory ``callable(env)``) for ``episodes`` per task.
 
@@ -134,11 +140,15 @@ def evaluate(
     about to be executed on each frame (e.g. :func:`act3d.viz.project.keypose_video_frame`; None: the plain
     image; a module-level function, as it is sent to worker processes). ``workers`` local processes run
     the episodes, or Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.workers.run_jobs`).
+    ``completed``: episode records of an earlier, interrupted evaluation of the same policy and settings;
+    an episode whose (task, seed, variation) is among them is not run again, its record is used as it is.
+    ``on_record(record)`` is called in this process as each episode run here finishes (e.g. to save it).
 
     Returns ``{"tasks": {task: {"episodes", "successes", "success_rate", "planner_failures",
     "policy_failures", "planner_failed_keyposes", "failure_categories": {category: count}, "backed_off_keyposes",
     "stopped_early", "seconds_per_episode", "variations": {v: {"episodes", "successes", "success_rate"}}}},
-    "mean_success_rate", "episodes": [per-episode records], "seed", "stop_on_repeat"}``.
+    "mean_success_rate", "episodes": [per-episode records], "seed", "stop_on_repeat", "reused_episodes"}``
+    (how many records came from ``completed``).
     A failed episode counts as a planner failure when any of its keyposes failed in the planner.
     An episode record has ``backed_off`` (keyposes executed moved back by ``PlannerConfig.goal_backoff``),
     ``stop`` (``success``, ``max_keyposes`` or ``repeated_keypose``), ``failure``
@@ -155,12 +165,20 @@ def evaluate(
     for t in tasks:
         n_var = len(get_task(t).variations)
         jobs += [(t, EVAL_SEED_OFFSET + seed + i, i % n_var) for i in range(episodes)]
-    records = list(run_jobs(
-        jobs, _episode, config or EnvConfig(), workers, "evaluating", policy=policy, policy_cache={},
-        max_keyposes=max_keyposes, video_dir=video_dir, cameras=cameras, stop_on_repeat=stop_on_repeat,
-        annotate=annotate, ray_address=ray_address,
-    ))
-    out: dict = {"tasks": {}, "episodes": records, "seed": seed, "stop_on_repeat": stop_on_repeat}
+    done = {episode_key(r): r for r in completed}
+    todo = [j for j in jobs if j not in done]
+    if todo:
+        for record in run_jobs(
+            todo, _episode, config or EnvConfig(), workers, "evaluating", policy=policy, policy_cache={},
+            max_keyposes=max_keyposes, video_dir=video_dir, cameras=cameras, stop_on_repeat=stop_on_repeat,
+            annotate=annotate, ray_address=ray_address,
+        ):
+            done[episode_key(record)] = record
+            if on_record is not None:
+                on_record(record)
+    records = [done[j] for j in jobs]
+    out: dict = {"tasks": {}, "episodes": records, "seed": seed, "stop_on_repeat": stop_on_repeat,
+                 "reused_episodes": len(jobs) - len(todo)}
     for t in tasks:
         rs = [r for r in records if r["task"] == t]
         fails = [r for r in rs if not r["success"]]

@@ -7,7 +7,8 @@
 2. train: the named config (``--config``, ``--set`` overrides, as ``act3d train``) into ``train/``,
    resuming when it already holds checkpoints (the config must then be the same, as for ``--resume``).
 3. evaluate: ``runs`` x ``episodes`` per task with
-   :func:`act3d.workflows.evaluation.evaluate_checkpoint` into ``eval/``.
+   :func:`act3d.workflows.evaluation.evaluate_checkpoint` into ``eval/``, reusing the episodes an
+   interrupted evaluation of the same checkpoint and settings saved there (``eval/episodes.jsonl``).
 4. report: ``report.md`` (settings, wall time per phase, success table, failure categories) and
    ``benchmark.json`` (the same, machine-readable).
 """
@@ -167,7 +168,7 @@ def benchmark(
     start = _phase(3, f"evaluating {result.checkpoint}: {runs} run(s) x {episodes} episodes x {len(tasks)} task(s)")
     report = evaluate_checkpoint(result.checkpoint, tasks, out / "eval", episodes=episodes, runs=runs, seed=seed,
                                  workers=workers, max_keyposes=max_keyposes, ray_address=ray_address,
-                                 goal_backoff=goal_backoff)
+                                 goal_backoff=goal_backoff, resume=True)
     seconds["eval"] = _done(3, start)
 
     start = _phase(4, f"report -> {out / 'report.md'}")

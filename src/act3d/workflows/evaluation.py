@@ -3,8 +3,10 @@
 Runs :func:`act3d.sim.evaluate.evaluate` ``runs`` times (run r uses episode seeds
 ``seed + r * episodes``, so runs see different episodes; the policy's sampling seed is ``seed + r``) and
 writes, into the output folder: ``results.json`` (every run, every episode, per-task mean and std of the
-success rate, failure categories), ``report.md`` (the success table, failure categories per task and
-their definitions) and ``success.png`` (a bar chart of success per task).
+success rate, failure categories), ``episodes.jsonl`` (each episode saved as it ends, so ``resume``
+continues an interrupted evaluation: :mod:`act3d.workflows.episode_log`), ``report.md`` (the success
+table, failure categories per task and their definitions) and ``success.png`` (a bar chart of success
+per task).
 
 The policy runs on ``device`` in every worker process: ``cpu``, ``cuda`` (refused before any work when
 this machine has no CUDA) or ``auto`` (CUDA where the worker process sees it, else the CPU; the choice
@@ -19,6 +21,7 @@ off, and the scripted experts pass with it on (README, "Goal backoff").
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import statistics
@@ -26,10 +29,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import act3d
 from act3d.atomic import write_text
 from act3d.errors import ConfigError
+from act3d.model.act3d import WEIGHTS_NAME
 from act3d.policy import Act3DPolicy
 from act3d.train.checkpoint import resolve_pretrained_model
+from act3d.workflows.episode_log import EpisodeLog
+
+#: the episode log's file name in the output folder
+EPISODE_LOG = "episodes.jsonl"
 
 #: the values of ``device`` (``act3d eval --device``)
 DEVICES = ("cpu", "cuda", "auto")
@@ -74,6 +83,16 @@ class CheckpointPolicy:
 
 
 _LOADED: dict = {}
+
+
+def pretrained_sha256(path: Path) -> str:
+    """SHA-256 of a pretrained_model folder's config.json and weights (what a policy is)."""
+    h = hashlib.sha256()
+    for name in ("config.json", WEIGHTS_NAME):
+        with open(path / name, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
 
 
 def summarize_runs(runs: list[dict]) -> dict:
@@ -175,11 +194,14 @@ def evaluate_checkpoint(
     checkpoint: str | os.PathLike, tasks: list[str], out_dir: str | os.PathLike, episodes: int = 25, runs: int = 1,
     seed: int = 0, workers: int = 1, num_ghost_points: int | None = None, camera_noise: float = 0.0,
     videos: bool = False, image_size: int | None = None, max_keyposes: int = 25, stop_on_repeat: bool = True,
-    device: str = "cpu", ray_address: str | None = None, goal_backoff: float = 0.0,
+    device: str = "cpu", ray_address: str | None = None, goal_backoff: float = 0.0, resume: bool = False,
 ) -> dict:
     """Evaluate a checkpoint; write results.json, report.md, success.png into ``out_dir``; return the results.
     Prints each run's time and the estimated time left (from the seconds per episode so far). ``device``,
-    ``ray_address`` and ``goal_backoff`` (metres): see the module docstring."""
+    ``ray_address`` and ``goal_backoff`` (metres): see the module docstring. Every finished episode is saved
+    to ``out_dir/episodes.jsonl`` as it ends (:mod:`act3d.workflows.episode_log`); ``resume=True`` reuses
+    the episodes saved there by an interrupted evaluation of the same checkpoint and settings (refused,
+    naming the fields, when they differ) instead of starting a new log."""
     from act3d.model import Act3DConfig
     from act3d.sim.env import EnvConfig
     from act3d.sim.evaluate import evaluate
@@ -198,24 +220,36 @@ def evaluate_checkpoint(
     config = EnvConfig(image_size=size, camera_noise=camera_noise, render_quality=quality, planner=planner)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    results, start = [], time.time()
-    for r in range(runs):
-        factory = CheckpointPolicy(str(path), num_ghost_points, seed=seed + r, device=device)
-        print(f"evaluation run {r + 1}/{runs}: {len(tasks)} task(s) x {episodes} episodes", flush=True)
-        results.append(evaluate(
-            factory, tasks, episodes=episodes, seed=seed + r * episodes, workers=workers, config=config,
-            max_keyposes=max_keyposes, video_dir=str(out / "videos" / f"run{r}") if videos else None,
-            stop_on_repeat=stop_on_repeat, annotate=keypose_video_frame, ray_address=ray_address,
-        ))
-        elapsed = time.time() - start
-        per_episode = elapsed / ((r + 1) * episodes * len(tasks))
-        print(f"evaluation run {r + 1}/{runs} done: mean success {100 * results[-1]['mean_success_rate']:.1f}%, "
-              f"{elapsed:.0f} s so far ({per_episode:.1f} s per episode); about "
-              f"{per_episode * (runs - r - 1) * episodes * len(tasks):.0f} s left", flush=True)
+    ghost_points = num_ghost_points or model_config.num_ghost_points_eval
+    identity = {"model_sha256": pretrained_sha256(path), "seed": seed, "num_ghost_points": ghost_points,
+                "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
+                "max_keyposes": max_keyposes, "stop_on_repeat": stop_on_repeat, "goal_backoff": goal_backoff,
+                "device": device, "act3d_version": act3d.__version__}
+    results, start, ran = [], time.time(), 0
+    with EpisodeLog(out / EPISODE_LOG, identity, resume) as log:
+        for r in range(runs):
+            factory = CheckpointPolicy(str(path), num_ghost_points, seed=seed + r, device=device)
+            saved = log.completed(r)
+            print(f"evaluation run {r + 1}/{runs}: {len(tasks)} task(s) x {episodes} episodes"
+                  + (f" ({len(saved)} saved episode(s) of this run in {log.path})" if saved else ""), flush=True)
+            results.append(evaluate(
+                factory, tasks, episodes=episodes, seed=seed + r * episodes, workers=workers, config=config,
+                max_keyposes=max_keyposes, video_dir=str(out / "videos" / f"run{r}") if videos else None,
+                stop_on_repeat=stop_on_repeat, annotate=keypose_video_frame, ray_address=ray_address,
+                completed=saved, on_record=lambda record, r=r: log.append(r, record),
+            ))
+            ran += episodes * len(tasks) - results[-1]["reused_episodes"]
+            elapsed = time.time() - start
+            per_episode = elapsed / max(ran, 1)
+            left = sum(episodes * len(tasks) - len(log.completed(q)) for q in range(r + 1, runs))
+            print(f"evaluation run {r + 1}/{runs} done: mean success {100 * results[-1]['mean_success_rate']:.1f}%, "
+                  f"{elapsed:.0f} s so far ({per_episode:.1f} s per episode run); about "
+                  f"{per_episode * max(left, 0):.0f} s left", flush=True)
     summary = summarize_runs(results)
     report = {"checkpoint": str(path), "episodes": episodes, "runs": runs, "seed": seed, "workers": workers,
               "ray": ray_address, "device": device,
-              "num_ghost_points": num_ghost_points or model_config.num_ghost_points_eval,
+              "num_ghost_points": ghost_points, "episode_log": str(log.path),
+              "reused_episodes": sum(res["reused_episodes"] for res in results),
               "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
               "max_keyposes": max_keyposes, "goal_backoff": goal_backoff,
               "stop_on_repeat": stop_on_repeat, "seconds": round(time.time() - start, 1),
@@ -226,7 +260,10 @@ def evaluate_checkpoint(
     backoff = (f"{1000 * goal_backoff:g} mm ({backed_off} keyposes moved back)" if goal_backoff > 0 else "off")
     write_text(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary)
                + f"\nRender quality: {quality}. Early stop on repeated keyposes: {early}. Goal backoff: {backoff}; "
-               f"wall time {report['seconds']:.0f} s.\n\n"
+               f"wall time {report['seconds']:.0f} s"
+               + (f" ({report['reused_episodes']} episodes reused from `{EPISODE_LOG}`)"
+                  if report["reused_episodes"] else "")
+               + ".\n\n"
                + "## Failure categories (failed episodes, all runs)\n\n" + failure_table(summary)
                + category_definitions())
     bar_chart(summary, out / "success.png")
