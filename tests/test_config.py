@@ -78,6 +78,9 @@ def test_overrides_and_round_trip(tmp_path):
     ("optim.bf16=maybe", "optim.bf16"),
     ("optim.schedule=linear", "optim.schedule"),
     ("data.sample_by=task", "data.sample_by"),
+    ("data.task_weights.reach_target=0", r"data.task_weights\['reach_target'\]"),
+    ("data.task_weights.reach_target=1.5", "data.task_weights"),
+    ("data.task_weights=[2]", "data.task_weights"),
     ("model.token_colour=yes", "model.token_colour"),
     ("data.feature_cache=true", "data.feature_cache"),  # with augmentation on: rejected
     ("optim.lr.x=1", "optim.lr"),

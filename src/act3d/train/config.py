@@ -43,6 +43,9 @@ class DataConfig:
     keyposes of one episode per sample (as the reference batches).
     sample_by: "keypose" = every training item equally often; "episode" = every demo equally often (a random
     item of it each time), so tasks with few keyposes per demo are not under-trained in a multi-task mix.
+    task_weights: {task: positive integer}: each demo (episode sampling) or keypose (keypose sampling) of that
+    task is visited that many times per epoch, tasks not named once; e.g. {"put_nut_on_peg": 4} trains that
+    task's demos 4x as often as the others'. Every named task must be in the training data.
     auto_bounds: true = workspace box from the training data (+ bounds_margin metres), written into
     model.workspace_lower/upper; false = model.workspace_lower/upper as given (checked against the data).
     feature_cache: precompute the frozen backbone's maps once per stored frame (needs no rescale-crop, i.e.
@@ -65,6 +68,7 @@ class DataConfig:
     max_yaw: float = 0.0
     keyposes_per_item: int | None = None
     sample_by: str = "keypose"
+    task_weights: dict[str, int] = field(default_factory=dict)
     auto_bounds: bool = True
     bounds_margin: float = 0.04
     feature_cache: bool = False
@@ -156,6 +160,9 @@ class TrainConfig(typed_config.TypedConfig):
             raise ConfigError(f"data.keyposes_per_item={d.keyposes_per_item}: must be >= 1 or null")
         if d.sample_by not in ("keypose", "episode"):
             raise ConfigError(f"data.sample_by={d.sample_by!r}: must be 'keypose' or 'episode'")
+        for task, weight in d.task_weights.items():
+            if isinstance(weight, bool) or not isinstance(weight, int) or weight < 1:
+                raise ConfigError(f"data.task_weights[{task!r}]={weight!r}: must be a positive integer")
         if d.bounds_margin < 0:
             raise ConfigError(f"data.bounds_margin={d.bounds_margin}: must be >= 0")
         if d.num_workers < 0:

@@ -214,8 +214,8 @@ def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: D
     if d.world > 1:
         ids = [d.device.index] if d.device.type == "cuda" else None
         ddp = DistributedDataParallel(model, device_ids=ids, forward_sync_buffers=False)
-    batches = StepBatches(sampling_groups(data, config.data.sample_by), config.optim.batch_size, config.seed, start,
-                          config.optim.steps, d.rank, d.world)
+    groups = sampling_groups(data, config.data.sample_by, config.data.task_weights)
+    batches = StepBatches(groups, config.optim.batch_size, config.seed, start, config.optim.steps, d.rank, d.world)
     loader = make_loader(data.train, caches[0], batches, config.data.num_workers)
     return Training(model, ddp, optimizer, start, use_bf16(config.optim.bf16, d.device), caches, loader)
 

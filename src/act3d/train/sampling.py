@@ -60,16 +60,25 @@ class StepBatches:
         return max(0, self.stop - self.start)
 
 
-def sampling_groups(data: TrainData, sample_by: str) -> list[list[int]]:
+def sampling_groups(data: TrainData, sample_by: str, task_weights: dict[str, int] | None = None) -> list[list[int]]:
     """Training indices grouped for :class:`StepBatches`: "keypose" = each its own group (every keypose
     equally often); "episode" = one group per demo (every demo equally often, so a task with 1 keypose per
-    demo is trained as often as one with 6)."""
+    demo is trained as often as one with 6). ``task_weights`` {task: n}: each group of that task appears n
+    times (visited n times per epoch); a named task with no training demo raises ConfigError."""
+    weights = task_weights or {}
+    tasks = {ep.task for ep in data.train.episodes}
+    missing = sorted(set(weights) - tasks)
+    if missing:
+        raise ConfigError(f"data.task_weights: no training demo of {missing} (the data has {sorted(tasks)})")
     if sample_by == "keypose":
-        return [[i] for i in data.train_indices]
-    by_episode: dict[int, list[int]] = {}
-    for i in data.train_indices:
-        by_episode.setdefault(data.train.items[i][0], []).append(i)
-    return list(by_episode.values())
+        groups = [[i] for i in data.train_indices]
+    else:
+        by_episode: dict[int, list[int]] = {}
+        for i in data.train_indices:
+            by_episode.setdefault(data.train.items[i][0], []).append(i)
+        groups = list(by_episode.values())
+    task_of = [data.train.episodes[data.train.items[g[0]][0]].task for g in groups]
+    return [g for g, t in zip(groups, task_of, strict=True) for _ in range(weights.get(t, 1))]
 
 
 class _EpochItems(torch.utils.data.Dataset):
