@@ -204,8 +204,8 @@ def test_task_weights_repeat_a_tasks_groups_and_name_unknown_tasks(tmp_path):
     seen = collections.Counter(task_of[i] for batch in StepBatches(weighted, 4, seed=0, start=0, stop=200)
                                for _, i in batch)
     assert seen["push_box"] == 3 * seen["lift_box"]
-    with pytest.raises(ConfigError, match=r"data.task_weights: no training demo of \['stack'\]"):
-        sampling_groups(data, "episode", {"stack": 2})
+    with pytest.raises(ConfigError, match=r"data.task_weights: no demo of \['stack'\]"):
+        prepare_data(tiny_config([lift, push], tmp_path / "o", "data.task_weights.stack=2"))
 
 
 def test_learning_rate_warmup_and_schedules():

@@ -64,12 +64,8 @@ def sampling_groups(data: TrainData, sample_by: str, task_weights: dict[str, int
     """Training indices grouped for :class:`StepBatches`: "keypose" = each its own group (every keypose
     equally often); "episode" = one group per demo (every demo equally often, so a task with 1 keypose per
     demo is trained as often as one with 6). ``task_weights`` {task: n}: each group of that task appears n
-    times (visited n times per epoch); a named task with no training demo raises ConfigError."""
+    times (visited n times per epoch; :func:`act3d.train.data.prepare_data` has checked the names)."""
     weights = task_weights or {}
-    tasks = {ep.task for ep in data.train.episodes}
-    missing = sorted(set(weights) - tasks)
-    if missing:
-        raise ConfigError(f"data.task_weights: no training demo of {missing} (the data has {sorted(tasks)})")
     if sample_by == "keypose":
         groups = [[i] for i in data.train_indices]
     else:
