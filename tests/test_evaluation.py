@@ -5,7 +5,14 @@ import pytest
 from PIL import Image
 
 from act3d.sim.failures import CATEGORIES
-from act3d.workflows.evaluation import bar_chart, category_definitions, failure_table, markdown_table, summarize_runs
+from act3d.workflows.evaluation import (
+    bar_chart,
+    category_definitions,
+    decisive_keypose_table,
+    failure_table,
+    markdown_table,
+    summarize_runs,
+)
 
 
 def run(rates: dict, categories: dict | None = None) -> dict:
@@ -45,3 +52,25 @@ def test_failure_categories_are_summed_over_runs_and_tabled():
     assert "| **all** | **3** | **2** | **1** |" in table
     assert failure_table(summarize_runs([run({"a": 1.0})])) == "No failed episodes.\n"
     assert all(f"`{c}`" in category_definitions() for c in CATEGORIES)
+
+
+def episode(task, success, category=None, k=0, error=None):
+    failure = None if success else {"category": category, "expert_keypose": k, "position_error": error}
+    return {"task": task, "success": success, "failure": failure}
+
+
+def test_decisive_keypose_table_counts_failures_per_task_and_keypose():
+    first = {**run({"slide": 0.0, "nut": 0.5}), "episodes": [
+        episode("slide", False, "position", 1, 0.07), episode("slide", False, "position", 1, 0.09),
+        episode("nut", True), episode("nut", False, "wrong_object", 0, 0.12)]}
+    second = {**run({"slide": 0.0, "nut": 0.5}), "episodes": [
+        episode("slide", False, "rotation", 1, 0.005), episode("slide", False, "out_of_keyposes", 3),
+        episode("nut", False, "position", 0, 0.02), episode("nut", True)]}
+    lines = decisive_keypose_table([first, second]).splitlines()
+    assert lines[2:] == [
+        "| slide | 1 | 3 | position 2, rotation 1 | 8.0 |",  # the rotation failure's error is not counted
+        "| slide | 3 | 1 | out_of_keyposes 1 | - |",
+        "| nut | 0 | 2 | wrong_object 1, position 1 | 7.0 |",
+    ]
+    only_successes = {**run({"nut": 1.0}), "episodes": [episode("nut", True)]}
+    assert decisive_keypose_table([only_successes]) == "No failed episodes.\n"

@@ -151,6 +151,31 @@ def failure_table(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def decisive_keypose_table(runs: list[dict]) -> str:
+    """Where failures happen: failed episodes of all ``runs`` per task and decisive expert keypose index
+    (the ``expert_keypose`` of each failure), with their categories and the median position error (cm) of
+    those off by position or object."""
+    cells: dict[tuple[str, int], list[dict]] = {}
+    for run in runs:
+        for e in run["episodes"]:
+            if not e["success"] and e.get("failure") is not None:
+                cells.setdefault((e["task"], e["failure"]["expert_keypose"]), []).append(e["failure"])
+    if not cells:
+        return "No failed episodes.\n"
+    order = {t: i for i, t in enumerate(runs[0]["tasks"])}
+    lines = ["| task | expert keypose | failed | categories | median position error (cm) |", "|---|---|---|---|---|"]
+    for (task, k), failures in sorted(cells.items(), key=lambda c: (order.get(c[0][0], len(order)), c[0][1])):
+        counts: dict[str, int] = {}
+        for f in failures:
+            counts[f["category"]] = counts.get(f["category"], 0) + 1
+        named = ", ".join(f"{c} {n}" for c, n in sorted(counts.items(), key=lambda c: -c[1]))
+        errors = [f["position_error"] for f in failures
+                  if f["category"] in ("position", "wrong_object") and f["position_error"] is not None]
+        median = f"{100 * statistics.median(errors):.1f}" if errors else "-"
+        lines.append(f"| {task} | {k} | {len(failures)} | {named} | {median} |")
+    return "\n".join(lines) + "\n"
+
+
 def category_definitions() -> str:
     """The failure categories' definitions as a Markdown list (rules: :mod:`act3d.sim.failures`)."""
     from act3d.sim.failures import DEFINITIONS
@@ -265,6 +290,8 @@ def evaluate_checkpoint(
                   if report["reused_episodes"] else "")
                + ".\n\n"
                + "## Failure categories (failed episodes, all runs)\n\n" + failure_table(summary)
-               + category_definitions())
+               + category_definitions()
+               + "\n## Where failures happen (the decisive expert keypose, 0-based, of each failed episode)\n\n"
+               + decisive_keypose_table(results))
     bar_chart(summary, out / "success.png")
     return report
