@@ -111,3 +111,17 @@ def test_a_new_log_replaces_an_old_one(tmp_path):
         assert log.completed(0) == []
     with EpisodeLog(path, {**IDENTITY, "seed": 5}, resume=True) as log:
         assert log.completed(0) == []
+
+
+def test_with_replace_other_a_different_evaluation_starts_a_new_log(tmp_path, capsys):
+    path = tmp_path / "episodes.jsonl"
+    written_log(path, [(0, record())])
+    other = {**IDENTITY, "goal_backoff": 0.01}
+    with EpisodeLog(path, other, resume=True, replace_other=True) as log:
+        assert log.completed(0) == []
+        log.append(0, record(seed=1_000_007))
+    assert "goal_backoff 0.0 there, 0.01 here): starting a new one" in capsys.readouterr().out
+    with EpisodeLog(path, other, resume=True) as log:
+        assert [r["seed"] for r in log.completed(0)] == [1_000_007]
+    with EpisodeLog(path, other, resume=True, replace_other=True) as log:  # the same evaluation: resumed
+        assert [r["seed"] for r in log.completed(0)] == [1_000_007]

@@ -8,7 +8,8 @@
    resuming when it already holds checkpoints (the config must then be the same, as for ``--resume``).
 3. evaluate: ``runs`` x ``episodes`` per task with
    :func:`act3d.workflows.evaluation.evaluate_checkpoint` into ``eval/``, reusing the episodes an
-   interrupted evaluation of the same checkpoint and settings saved there (``eval/episodes.jsonl``).
+   interrupted evaluation of the same checkpoint and settings saved there (``eval/episodes.jsonl``; a log
+   of other settings, e.g. another ``goal_backoff``, is replaced by a new evaluation).
 4. report: ``report.md`` (settings, wall time per phase, success table, failure categories) and
    ``benchmark.json`` (the same, machine-readable).
 """
@@ -168,7 +169,7 @@ def benchmark(
     start = _phase(3, f"evaluating {result.checkpoint}: {runs} run(s) x {episodes} episodes x {len(tasks)} task(s)")
     report = evaluate_checkpoint(result.checkpoint, tasks, out / "eval", episodes=episodes, runs=runs, seed=seed,
                                  workers=workers, max_keyposes=max_keyposes, ray_address=ray_address,
-                                 goal_backoff=goal_backoff, resume=True)
+                                 goal_backoff=goal_backoff, resume=True, replace_other=True)
     seconds["eval"] = _done(3, start)
 
     start = _phase(4, f"report -> {out / 'report.md'}")

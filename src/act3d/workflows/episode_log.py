@@ -82,20 +82,27 @@ def _differences(saved: dict, identity: dict) -> list[str]:
 class EpisodeLog:
     """Open ``path`` for an evaluation with ``identity`` (a JSON-able dict). ``resume=False``: a new log
     (replacing any file there). ``resume=True``: continue the log at ``path`` if there is one; its
-    identity must equal ``identity`` (else :class:`ConfigError` naming each field that differs; the file is
-    not touched). :meth:`completed` gives the saved records of a run, :meth:`append` saves one."""
+    identity must equal ``identity``, else :class:`ConfigError` naming each field that differs (the file is
+    not touched), or, with ``replace_other=True``, a new log replaces it (said on stdout).
+    :meth:`completed` gives the saved records of a run, :meth:`append` saves one."""
 
-    def __init__(self, path: str | os.PathLike, identity: dict, resume: bool):
+    def __init__(self, path: str | os.PathLike, identity: dict, resume: bool, replace_other: bool = False):
         self.path = Path(path)
         self.identity = json.loads(json.dumps(identity))  # as it will read back
         self.runs: dict[int, list[dict]] = {}
         if resume and self.path.exists():
-            saved, self.runs, valid_end = _read(self.path)
+            saved, runs, valid_end = _read(self.path)
             diff = _differences(saved, self.identity)
-            if diff:
+            if diff and not replace_other:
                 raise ConfigError(f"--resume: {self.path} is the log of a different evaluation ("
                                   + "; ".join(diff)
                                   + "); use another output folder, or start a new evaluation without resuming")
+            if diff:
+                print(f"{self.path} holds another evaluation ({'; '.join(diff)}): starting a new one", flush=True)
+                resume = False
+            else:
+                self.runs = runs
+        if resume and self.path.exists():
             with open(self.path, "r+b") as f:
                 f.truncate(valid_end)
             self._file = open(self.path, "a", encoding="utf-8")

@@ -220,13 +220,15 @@ def evaluate_checkpoint(
     seed: int = 0, workers: int = 1, num_ghost_points: int | None = None, camera_noise: float = 0.0,
     videos: bool = False, image_size: int | None = None, max_keyposes: int = 25, stop_on_repeat: bool = True,
     device: str = "cpu", ray_address: str | None = None, goal_backoff: float = 0.0, resume: bool = False,
+    replace_other: bool = False,
 ) -> dict:
     """Evaluate a checkpoint; write results.json, report.md, success.png into ``out_dir``; return the results.
     Prints each run's time and the estimated time left (from the seconds per episode so far). ``device``,
     ``ray_address`` and ``goal_backoff`` (metres): see the module docstring. Every finished episode is saved
     to ``out_dir/episodes.jsonl`` as it ends (:mod:`act3d.workflows.episode_log`); ``resume=True`` reuses
-    the episodes saved there by an interrupted evaluation of the same checkpoint and settings (refused,
-    naming the fields, when they differ) instead of starting a new log."""
+    the episodes saved there by an interrupted evaluation of the same checkpoint and settings instead of
+    starting a new log; a log of another checkpoint or settings is refused, naming the fields, or with
+    ``replace_other=True`` replaced by a new one."""
     from act3d.model import Act3DConfig
     from act3d.sim.env import EnvConfig
     from act3d.sim.evaluate import evaluate
@@ -251,7 +253,7 @@ def evaluate_checkpoint(
                 "max_keyposes": max_keyposes, "stop_on_repeat": stop_on_repeat, "goal_backoff": goal_backoff,
                 "device": device, "act3d_version": act3d.__version__}
     results, start, ran = [], time.time(), 0
-    with EpisodeLog(out / EPISODE_LOG, identity, resume) as log:
+    with EpisodeLog(out / EPISODE_LOG, identity, resume, replace_other) as log:
         for r in range(runs):
             factory = CheckpointPolicy(str(path), num_ghost_points, seed=seed + r, device=device)
             saved = log.completed(r)
