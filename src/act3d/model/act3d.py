@@ -126,7 +126,8 @@ class StageOutput:
 @dataclass
 class Act3DOutput:
     """position (B, 3) metres; quat (B, 4) xyzw unit; gripper_open_logit, ignore_collisions_logit (B,);
-    offset (B, 3) metres or None; stages: per-stage ghost points and scores."""
+    offset (B, 3) metres or None; stages: per-stage ghost points and scores, in the order run (with
+    ``refine_passes`` at inference, each pass appends its num_stages - 1 fine stages)."""
 
     position: torch.Tensor
     quat: torch.Tensor
@@ -271,7 +272,7 @@ class Act3D(nn.Module):
 
         target_position (B, 3): the true position; in training mode with ``anchor_to_ground_truth`` the
         fine stages are centred on it. num_ghost_points: total over stages (default: the config's
-        training or evaluation count, by ``self.training``). generator: seeds ghost point sampling (one
+        training or evaluation count, by ``self.training``; per stage, the same for refinement passes). generator: seeds ghost point sampling (one
         for the batch, or one per element: :mod:`act3d.model.ghost_points`).
         backbone_features: the frozen backbone's maps for ``inputs.rgb`` flattened to (B * n_cam, ...),
         precomputed (feature cache): the backbone is skipped.
@@ -324,28 +325,40 @@ class Act3D(nn.Module):
 
         # --- coarse-to-fine ghost points ---
         use_truth = self.training and cfg.anchor_to_ground_truth and target_position is not None
+        # The stages in order, as (stage, pass): the coarse-to-fine stages (pass None), each fine stage anchored
+        # at the previous selection (in training: every fine stage at the truth); then, at inference, each
+        # refinement pass runs the fine stages again, all anchored at the previous final position, with the
+        # query restarted from its stage-0 state: what training does with the prediction in the truth's place.
+        passes = 0 if use_truth else cfg.refine_passes
+        plan = [(s, None) for s in range(cfg.num_stages)] + [
+            (s, p) for p in range(passes) for s in range(1, cfg.num_stages)]
         query = self.query_embed.expand(B, 1, C)
         stages: list[StageOutput] = []
-        anchor = None
-        fine_cache = None
-        for s in range(cfg.num_stages):
-            with record_function(f"stage{s}"):
+        anchor = query_after_coarse = None
+        fine_cache = None  # (anchor, context): fine stages with the same anchor share one context
+        for s, refine_pass in plan:
+            with record_function(f"stage{s}" if refine_pass is None else f"refine{refine_pass}_stage{s}"):
                 if s == 0:
                     ghost = sample_in_box(B, per_stage, lower, upper, generator)
                     context = coarse_context
                     query_pos = None
                 else:
-                    anchor = clamp_to_box(target_position.float() if use_truth else stages[-1].selected, lower, upper)
+                    if refine_pass is not None and s == 1:
+                        anchor, query = clamp_to_box(stages[-1].selected, lower, upper), query_after_coarse
+                    elif refine_pass is None and not (use_truth and anchor is not None):
+                        source = target_position.float() if use_truth else stages[-1].selected
+                        anchor = clamp_to_box(source, lower, upper)
                     ghost = sample_in_ball(anchor, per_stage, cfg.ball_diameters[s - 1], generator)
                     if cfg.fine_context == "global_coarse":
                         context = coarse_context
-                    elif use_truth and fine_cache is not None:  # same anchor every fine stage: reuse
-                        context = fine_cache
+                    elif fine_cache is not None and fine_cache[0] is anchor:
+                        context = fine_cache[1]
                     else:
                         tokens, pos, mask = self._nearest_fine_tokens(
                             fine, fine_pos, fine_valid, fine_rgb, anchor, n_cam, num_fine, language
                         )
-                        context = fine_cache = self._context(tokens, pos, mask, proprio, language)
+                        context = self._context(tokens, pos, mask, proprio, language)
+                        fine_cache = (anchor, context)
                     query_pos = anchor[:, None]
                 if cfg.ghost_at_gripper:
                     ghost = torch.cat([ghost, inputs.ee_position[:, None].to(ghost.dtype)], dim=1)
@@ -357,6 +370,8 @@ class Act3D(nn.Module):
                 else:
                     query_in, query_rot = self._encode_position(query, query_pos)
                 query = self.query_attention[module](query_in, query_rot, context)
+                if s == 0:
+                    query_after_coarse = query
                 scores = (ghost_feat @ query.transpose(1, 2))[..., 0]  # (B, N)
                 best = scores.argmax(dim=1)
                 selected = ghost[torch.arange(B, device=ghost.device), best]

@@ -57,6 +57,10 @@ class Act3DConfig(typed_config.TypedConfig):
     # every stage also scores the current gripper position as one more ghost point, so a keypose that
     # stays where the gripper is (a grasp or a release) can be chosen exactly (not in the paper)
     ghost_at_gripper: bool = False
+    # inference only (not in the paper): after the last stage, run the fine stages again this many times,
+    # each pass anchored at the previous pass's final position, so the fine ghost points and the query (which
+    # predicts the rotation) sit at the refined point, as in training, where they sit at the true position
+    refine_passes: int = 0
     # --- workspace (set from the data: act3d.data bounds) ---
     workspace_lower: CommaList[tuple[float, float, float]] = (-0.5, -0.5, 0.0)
     workspace_upper: CommaList[tuple[float, float, float]] = (0.5, 0.5, 1.0)
@@ -115,6 +119,9 @@ class Act3DConfig(typed_config.TypedConfig):
         for name in ("num_ghost_points_train", "num_ghost_points_eval"):
             if getattr(self, name) < self.num_stages:
                 raise ConfigError(f"{name}={getattr(self, name)}: needs at least one per stage")
+        if self.refine_passes < 0 or (self.refine_passes > 0 and self.num_stages < 2):
+            raise ConfigError(f"refine_passes={self.refine_passes}: must be >= 0, and 0 with a single stage "
+                              f"(num_stages={self.num_stages}: there is no fine stage to run again)")
         if self.num_fine_tokens is not None and self.num_fine_tokens < 1:
             raise ConfigError(f"num_fine_tokens={self.num_fine_tokens}: must be >= 1 or None")
         if len(self.workspace_lower) != 3 or len(self.workspace_upper) != 3:
