@@ -275,6 +275,9 @@ def test_checkpoint_with_mismatched_config_names_the_field(tmp_path):
         ("scene_crop_margin", -0.1, "scene_crop_margin"),
         ("target_temperature", (0.01, 0.01), "target_temperature"),
         ("target_temperature", 0.0, "target_temperature"),
+        ("refine_passes", -1, "refine_passes"),
+        ("anchor_noise", -0.001, "anchor_noise"),
+        ("anchor_noise", 0.02, "anchor_noise=0.02: must be >= 0 and below the smallest fine ball's radius"),
     ],
 )
 def test_invalid_config_names_the_field(field, value, message):
@@ -402,3 +405,65 @@ def test_ghost_at_gripper_adds_the_gripper_position_as_a_candidate_and_keeps_the
     for s, m in zip(b.stages, moved.stages, strict=True):
         assert torch.allclose(s.scores, m.scores, atol=1e-3, rtol=1e-3)
     assert torch.allclose(b.position + t, moved.position, atol=1e-5)
+
+
+def test_a_single_stage_model_has_no_fine_stage_to_refine():
+    with pytest.raises(ConfigError, match="refine_passes=1.*single stage"):
+        small_config(num_stages=1, ball_diameters=(), refine_passes=1)
+
+
+@pytest.mark.parametrize("passes", [1, 2])
+def test_refine_passes_rerun_the_fine_stages_at_the_previous_final_position(passes):
+    plain, refined = _same_weights(small_config(token_colour=True), refine_passes=passes)
+    inputs = random_inputs()
+    a, b = run(plain, inputs), run(refined, inputs)
+    # the coarse-to-fine stages are untouched; each pass appends the 2 fine stages, both anchored at the
+    # previous final position, its ghost points within each stage's ball
+    assert len(b.stages) == 3 + 2 * passes
+    for x, y in zip(a.stages, b.stages[:3], strict=True):
+        assert torch.equal(x.ghost_points, y.ghost_points) and torch.equal(x.scores, y.scores)
+    for p in range(passes):
+        first, second = b.stages[3 + 2 * p], b.stages[4 + 2 * p]
+        previous_final = b.stages[2 + 2 * p].selected
+        assert torch.allclose(first.anchor, previous_final) and torch.equal(second.anchor, first.anchor)
+        for stage, diameter in ((first, 0.16), (second, 0.04)):
+            assert (stage.ghost_points - stage.anchor[:, None]).norm(dim=-1).max() <= diameter / 2 + 1e-6
+    assert torch.equal(b.position, b.stages[-1].selected)
+    # the pass's query restarts from its stage-0 state: rotation and gripper are exactly what training's
+    # forward (every fine stage at one anchor) gives with the previous final position as the anchor
+    refined.train()
+    with torch.no_grad():
+        teacher = refined(inputs, target_position=b.stages[-3].selected, num_ghost_points=300,
+                          generator=torch.Generator().manual_seed(5))
+    assert len(teacher.stages) == 3  # training runs no refinement pass
+    assert torch.allclose(teacher.quat, b.quat, atol=1e-5)
+    assert torch.allclose(teacher.gripper_open_logit, b.gripper_open_logit, atol=1e-5)
+
+
+def test_refined_prediction_is_still_translation_equivariant():
+    torch.manual_seed(0)
+    model = Act3D(small_config(refine_passes=1))
+    inputs = random_inputs()
+    t = torch.tensor([-0.17, 0.25, 0.08])
+    out, moved = run(model, inputs), run(model_with_bounds(model, t), translated(inputs, t))
+    for s, m in zip(out.stages, moved.stages, strict=True):
+        assert torch.allclose(s.ghost_points + t, m.ghost_points, atol=1e-5)
+    assert torch.allclose(out.position + t, moved.position, atol=1e-5)
+    assert torch.allclose(out.quat, moved.quat, atol=1e-4)
+
+
+def test_anchor_noise_moves_the_one_training_anchor_off_the_truth_within_its_radius():
+    torch.manual_seed(0)
+    model = Act3D(small_config(anchor_noise=0.01))
+    model.train()
+    target = torch.tensor([[0.1, 0.1, 0.2], [-0.2, 0.0, 0.1]])
+    anchors = []
+    for seed in range(20):
+        out = model(random_inputs(), target_position=target, generator=torch.Generator().manual_seed(seed))
+        assert torch.equal(out.stages[1].anchor, out.stages[2].anchor)  # one anchor (and context) per sample
+        anchors.append(out.stages[1].anchor)
+    offsets = (torch.stack(anchors) - target).norm(dim=-1)  # (20, B)
+    assert offsets.max() <= 0.01 + 1e-6 and offsets.min() > 0 and offsets.mean() > 0.005  # uniform in the ball
+    # evaluation is untouched: fine stages anchor at the previous selection
+    ev = run(model, random_inputs(), target_position=target)
+    assert torch.allclose(ev.stages[1].anchor, ev.stages[0].selected)

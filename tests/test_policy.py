@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from act3d import geometry
-from act3d.errors import ObservationError
+from act3d.errors import ConfigError, ObservationError
 from act3d.model import Act3D, Act3DConfig
 from act3d.policy import Act3DPolicy
 from act3d.types import CameraObservation, Keypose, Observation
@@ -133,3 +133,14 @@ def test_a_repeated_observation_reuses_the_backbone_maps_and_predicts_what_recom
     for k, out in zip(cached, full, strict=True):
         assert np.array_equal(k.position, out.position[0].double().numpy())
     assert not np.array_equal(cached[0].position, cached[1].position)  # new ghost points each call
+
+
+def test_refine_passes_override_the_config_and_are_checked(policy):
+    obs = make_observation()
+    refined = Act3DPolicy(policy.model, refine_passes=2)
+    staged = refined.predict_batch([obs], with_stages=True)[0]
+    assert len(staged.info["stages"]) == 3 + 2 * 2  # each pass re-runs the 2 fine stages
+    assert np.allclose(staged.position, staged.info["stages"][-1]["selected"])
+    assert len(policy.predict_batch([obs], with_stages=True)[0].info["stages"]) == 3  # the config's 0
+    with pytest.raises(ConfigError, match="refine_passes=-1"):
+        Act3DPolicy(policy.model, refine_passes=-1)

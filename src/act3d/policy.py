@@ -32,6 +32,7 @@ class Act3DPolicy:
 
     cameras: names in the model's order; image_size: (H, W) the model was trained at.
     num_ghost_points: total inference ghost points (default: the config's evaluation count).
+    refine_passes: inference refinement passes of the fine stages (default: the config's ``refine_passes``).
     seed: ghost-point sampling seed; the sampler is re-seeded at :meth:`reset` for reproducible episodes.
     bf16: autocast in bfloat16 ("auto" = on CUDA, off on CPU; "on"; "off"), as training's ``optim.bf16``.
 
@@ -50,6 +51,7 @@ class Act3DPolicy:
         device: str | torch.device = "cpu",
         seed: int = 0,
         bf16: str = "auto",
+        refine_passes: int | None = None,
     ):
         extra = model.config.extra
         self.cameras = list(cameras or extra.get("cameras") or [])
@@ -63,6 +65,8 @@ class Act3DPolicy:
         self.device = torch.device(device)
         self.bf16 = use_bf16(bf16, self.device)
         self.num_ghost_points = num_ghost_points
+        model.config.checked_refine_passes(refine_passes)
+        self.refine_passes = refine_passes
         self.seed = seed
         self._last_backbone: tuple[torch.Tensor, list[torch.Tensor]] | None = None  # (rgb, its maps)
         self.reset()
@@ -132,7 +136,7 @@ class Act3DPolicy:
             torch.Generator(device=self.device).manual_seed(int(s)) for s in seeds]
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             out = self.model(inputs, num_ghost_points=self.num_ghost_points, generator=generator,
-                             backbone_features=self._backbone_maps(inputs.rgb))
+                             backbone_features=self._backbone_maps(inputs.rgb), refine_passes=self.refine_passes)
         seconds = time.perf_counter() - start
         keyposes = []
         for b in range(len(observations)):

@@ -17,6 +17,7 @@ def _run(args) -> int:
         workers=args.workers, num_ghost_points=args.ghost_points, camera_noise=args.camera_noise, videos=args.videos,
         image_size=args.image_size, max_keyposes=args.max_keyposes, stop_on_repeat=not args.no_early_stop,
         device=args.device, ray_address=args.ray, goal_backoff=args.goal_backoff, resume=args.resume,
+        refine_passes=args.refine_passes,
     )
     print(markdown_table(report["summary"]))
     print(failure_table(report["summary"]))
@@ -38,6 +39,9 @@ def register(subparsers) -> None:
                    help="where the policy runs in the workers: cpu (default), cuda, or auto (cuda where a worker "
                         "process has it, else cpu)")
     p.add_argument("--ghost-points", type=int, default=None, help="inference ghost points (default: the config's)")
+    p.add_argument("--refine-passes", type=int, default=None, metavar="N",
+                   help="inference refinement passes: the fine stages run again N times, anchored at the previous "
+                        "final position (default: the checkpoint config's refine_passes)")
     p.add_argument("--camera-noise", type=float, default=0.0, help="random camera displacement std, metres")
     p.add_argument("--image-size", type=int, default=None, help="render size (default: the checkpoint's)")
     p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most")

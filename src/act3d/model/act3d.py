@@ -267,6 +267,7 @@ class Act3D(nn.Module):
         num_ghost_points: int | None = None,
         generator: Generators = None,
         backbone_features: list[torch.Tensor] | None = None,
+        refine_passes: int | None = None,
     ) -> Act3DOutput:
         """Predict the next keypose.
 
@@ -275,10 +276,12 @@ class Act3D(nn.Module):
         training or evaluation count, by ``self.training``; per stage, the same for refinement passes). generator: seeds ghost point sampling (one
         for the batch, or one per element: :mod:`act3d.model.ghost_points`).
         backbone_features: the frozen backbone's maps for ``inputs.rgb`` flattened to (B * n_cam, ...),
-        precomputed (feature cache): the backbone is skipped.
+        precomputed (feature cache): the backbone is skipped. refine_passes: inference refinement passes
+        (default: the config's ``refine_passes``; ignored in training with ground-truth anchors).
         """
         cfg = self.config
         inputs.validate(needs_language=self.text_encoder is not None)
+        passes = cfg.checked_refine_passes(refine_passes)
         if target_position is not None and tuple(target_position.shape) != (inputs.rgb.shape[0], 3):
             raise InputError(f"target_position: expected shape ({inputs.rgb.shape[0]}, 3), "
                              f"got {tuple(target_position.shape)}")
@@ -326,10 +329,11 @@ class Act3D(nn.Module):
         # --- coarse-to-fine ghost points ---
         use_truth = self.training and cfg.anchor_to_ground_truth and target_position is not None
         # The stages in order, as (stage, pass): the coarse-to-fine stages (pass None), each fine stage anchored
-        # at the previous selection (in training: every fine stage at the truth); then, at inference, each
+        # at the previous selection (in training: every fine stage at the truth, or with ``anchor_noise`` at one
+        # point near it); then, at inference, each
         # refinement pass runs the fine stages again, all anchored at the previous final position, with the
         # query restarted from its stage-0 state: what training does with the prediction in the truth's place.
-        passes = 0 if use_truth else cfg.refine_passes
+        passes = 0 if use_truth else passes
         plan = [(s, None) for s in range(cfg.num_stages)] + [
             (s, p) for p in range(passes) for s in range(1, cfg.num_stages)]
         query = self.query_embed.expand(B, 1, C)
@@ -345,9 +349,13 @@ class Act3D(nn.Module):
                 else:
                     if refine_pass is not None and s == 1:
                         anchor, query = clamp_to_box(stages[-1].selected, lower, upper), query_after_coarse
-                    elif refine_pass is None and not (use_truth and anchor is not None):
-                        source = target_position.float() if use_truth else stages[-1].selected
-                        anchor = clamp_to_box(source, lower, upper)
+                    elif refine_pass is None and not use_truth:
+                        anchor = clamp_to_box(stages[-1].selected, lower, upper)
+                    elif refine_pass is None and anchor is None:  # training: one anchor for every fine stage
+                        anchor = clamp_to_box(target_position.float(), lower, upper)
+                        if cfg.anchor_noise > 0:
+                            anchor = clamp_to_box(
+                                sample_in_ball(anchor, 1, 2 * cfg.anchor_noise, generator)[:, 0], lower, upper)
                     ghost = sample_in_ball(anchor, per_stage, cfg.ball_diameters[s - 1], generator)
                     if cfg.fine_context == "global_coarse":
                         context = coarse_context

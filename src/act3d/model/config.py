@@ -53,6 +53,10 @@ class Act3DConfig(typed_config.TypedConfig):
     fine_context: str = "local_fine"  # "global_coarse": fine stages attend to all coarse tokens
     weight_tying: bool = True  # the same attention modules serve every stage
     anchor_to_ground_truth: bool = True  # training: centre fine stages on the true position
+    # metres (not in the paper): with ground-truth anchors, the fine stages' one anchor is drawn uniformly in
+    # the ball of this radius around the true position, per sample, so the fine stages and the query (which
+    # predicts the rotation) also learn off-centre anchors, as a refinement pass meets them; 0 = the truth
+    anchor_noise: float = 0.0
     regress_offset: bool = False  # add a regressed offset to the last stage's selected point
     # every stage also scores the current gripper position as one more ghost point, so a keypose that
     # stays where the gripper is (a grasp or a release) can be chosen exactly (not in the paper)
@@ -119,9 +123,11 @@ class Act3DConfig(typed_config.TypedConfig):
         for name in ("num_ghost_points_train", "num_ghost_points_eval"):
             if getattr(self, name) < self.num_stages:
                 raise ConfigError(f"{name}={getattr(self, name)}: needs at least one per stage")
-        if self.refine_passes < 0 or (self.refine_passes > 0 and self.num_stages < 2):
-            raise ConfigError(f"refine_passes={self.refine_passes}: must be >= 0, and 0 with a single stage "
-                              f"(num_stages={self.num_stages}: there is no fine stage to run again)")
+        self.checked_refine_passes(self.refine_passes)
+        smallest_ball = min(self.ball_diameters, default=0.0) / 2
+        if self.anchor_noise < 0 or (self.anchor_noise > 0 and self.anchor_noise >= smallest_ball):
+            raise ConfigError(f"anchor_noise={self.anchor_noise}: must be >= 0 and below the smallest fine ball's "
+                              f"radius ({smallest_ball:g} m), so the true position stays inside every fine ball")
         if self.num_fine_tokens is not None and self.num_fine_tokens < 1:
             raise ConfigError(f"num_fine_tokens={self.num_fine_tokens}: must be >= 1 or None")
         if len(self.workspace_lower) != 3 or len(self.workspace_upper) != 3:
@@ -138,6 +144,14 @@ class Act3DConfig(typed_config.TypedConfig):
                               f"{self.num_stages} (one per stage) for num_stages={self.num_stages}")
         if self.position_scale <= 0 or self.rope_base <= 1:
             raise ConfigError("position_scale must be > 0 and rope_base > 1")
+
+    def checked_refine_passes(self, passes: int | None) -> int:
+        """``passes`` (None: this config's ``refine_passes``) after checking it, else :class:`ConfigError`."""
+        passes = self.refine_passes if passes is None else passes
+        if passes < 0 or (passes > 0 and self.num_stages < 2):
+            raise ConfigError(f"refine_passes={passes}: must be >= 0, and 0 with a single stage "
+                              f"(num_stages={self.num_stages}: there is no fine stage to run again)")
+        return passes
 
     def stage_temperatures(self) -> tuple[float, ...]:
         """The soft-target temperature of each stage (metres)."""

@@ -66,9 +66,10 @@ class CheckpointPolicy:
     num_ghost_points: int | None = None
     seed: int = 0
     device: str = "cpu"
+    refine_passes: int | None = None
 
     def __call__(self, env=None) -> Act3DPolicy:
-        key = (self.checkpoint, self.num_ghost_points, self.seed, self.device)
+        key = (self.checkpoint, self.num_ghost_points, self.seed, self.device, self.refine_passes)
         if key not in _LOADED:
             import torch
 
@@ -77,7 +78,8 @@ class CheckpointPolicy:
                 device = "cuda" if torch.cuda.is_available() else "cpu"
             _LOADED.clear()
             _LOADED[key] = Act3DPolicy.from_checkpoint(
-                self.checkpoint, num_ghost_points=self.num_ghost_points, seed=self.seed, device=device
+                self.checkpoint, num_ghost_points=self.num_ghost_points, seed=self.seed, device=device,
+                refine_passes=self.refine_passes,
             )
         return _LOADED[key]
 
@@ -220,11 +222,12 @@ def evaluate_checkpoint(
     seed: int = 0, workers: int = 1, num_ghost_points: int | None = None, camera_noise: float = 0.0,
     videos: bool = False, image_size: int | None = None, max_keyposes: int = 25, stop_on_repeat: bool = True,
     device: str = "cpu", ray_address: str | None = None, goal_backoff: float = 0.0, resume: bool = False,
-    replace_other: bool = False,
+    replace_other: bool = False, refine_passes: int | None = None,
 ) -> dict:
     """Evaluate a checkpoint; write results.json, report.md, success.png into ``out_dir``; return the results.
     Prints each run's time and the estimated time left (from the seconds per episode so far). ``device``,
-    ``ray_address`` and ``goal_backoff`` (metres): see the module docstring. Every finished episode is saved
+    ``ray_address`` and ``goal_backoff`` (metres): see the module docstring. ``refine_passes``: the model's
+    inference refinement passes (None: the checkpoint config's ``refine_passes``). Every finished episode is saved
     to ``out_dir/episodes.jsonl`` as it ends (:mod:`act3d.workflows.episode_log`); ``resume=True`` reuses
     the episodes saved there by an interrupted evaluation of the same checkpoint and settings instead of
     starting a new log; a log of another checkpoint or settings is refused, naming the fields, or with
@@ -248,14 +251,15 @@ def evaluate_checkpoint(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ghost_points = num_ghost_points or model_config.num_ghost_points_eval
+    passes = model_config.checked_refine_passes(refine_passes)
     identity = {"model_sha256": pretrained_sha256(path), "seed": seed, "num_ghost_points": ghost_points,
-                "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
+                "refine_passes": passes, "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
                 "max_keyposes": max_keyposes, "stop_on_repeat": stop_on_repeat, "goal_backoff": goal_backoff,
                 "device": device, "act3d_version": act3d.__version__}
     results, start, ran = [], time.time(), 0
     with EpisodeLog(out / EPISODE_LOG, identity, resume, replace_other) as log:
         for r in range(runs):
-            factory = CheckpointPolicy(str(path), num_ghost_points, seed=seed + r, device=device)
+            factory = CheckpointPolicy(str(path), num_ghost_points, seed=seed + r, device=device, refine_passes=passes)
             saved = log.completed(r)
             print(f"evaluation run {r + 1}/{runs}: {len(tasks)} task(s) x {episodes} episodes"
                   + (f" ({len(saved)} saved episode(s) of this run in {log.path})" if saved else ""), flush=True)
@@ -275,7 +279,7 @@ def evaluate_checkpoint(
     summary = summarize_runs(results)
     report = {"checkpoint": str(path), "episodes": episodes, "runs": runs, "seed": seed, "workers": workers,
               "ray": ray_address, "device": device,
-              "num_ghost_points": ghost_points, "episode_log": str(log.path),
+              "num_ghost_points": ghost_points, "refine_passes": passes, "episode_log": str(log.path),
               "reused_episodes": sum(res["reused_episodes"] for res in results),
               "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
               "max_keyposes": max_keyposes, "goal_backoff": goal_backoff,
@@ -286,8 +290,8 @@ def evaluate_checkpoint(
     backed_off = sum(s["backed_off_keyposes"] for s in summary["tasks"].values())
     backoff = (f"{1000 * goal_backoff:g} mm ({backed_off} keyposes moved back)" if goal_backoff > 0 else "off")
     write_text(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary)
-               + f"\nRender quality: {quality}. Early stop on repeated keyposes: {early}. Goal backoff: {backoff}; "
-               f"wall time {report['seconds']:.0f} s"
+               + f"\nRender quality: {quality}. Early stop on repeated keyposes: {early}. Goal backoff: {backoff}. "
+               f"Refinement passes: {passes}; wall time {report['seconds']:.0f} s"
                + (f" ({report['reused_episodes']} episodes reused from `{EPISODE_LOG}`)"
                   if report["reused_episodes"] else "")
                + ".\n\n"
