@@ -90,6 +90,7 @@ class EpisodeLog:
         self.path = Path(path)
         self.identity = json.loads(json.dumps(identity))  # as it will read back
         self.runs: dict[int, list[dict]] = {}
+        append_to = None  # the saved log's length without a cut-off last line, when its episodes are reused
         if resume and self.path.exists():
             saved, runs, valid_end = _read(self.path)
             diff = _differences(saved, self.identity)
@@ -99,12 +100,11 @@ class EpisodeLog:
                                   + "); use another output folder, or start a new evaluation without resuming")
             if diff:
                 print(f"{self.path} holds another evaluation ({'; '.join(diff)}): starting a new one", flush=True)
-                resume = False
             else:
-                self.runs = runs
-        if resume and self.path.exists():
+                self.runs, append_to = runs, valid_end
+        if append_to is not None:
             with open(self.path, "r+b") as f:
-                f.truncate(valid_end)
+                f.truncate(append_to)
             self._file = open(self.path, "a", encoding="utf-8")
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
