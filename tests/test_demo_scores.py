@@ -33,6 +33,11 @@ def test_scores_every_keypose_of_the_held_out_demos(trained, capsys):
     printed = capsys.readouterr().out
     assert "| lift_box keypose 4 |" in printed and f"| all | {m['position_error'] * 100:.2f} |" in printed
     assert json.loads((folder / "scores" / SCORES_FILE).read_text()) == scores
+    # refinement passes change the prediction and are recorded
+    refined = score_demos(folder / "run", [held_out], refine_passes=2)
+    assert refined["refine_passes"] == 2 and scores["refine_passes"] == 0
+    assert refined["metrics"]["position_error"] != m["position_error"]
+    assert "position_error_stage6" in refined["metrics"] and "position_error_stage3" not in m
 
 
 def test_bad_input_names_the_problem(trained, tmp_path, capsys):
@@ -46,3 +51,5 @@ def test_bad_input_names_the_problem(trained, tmp_path, capsys):
     assert "missing.hdf5" in capsys.readouterr().err
     assert cli.main(["data", "score", str(folder / "run"), str(other_size), "--batch-size", "0"]) == 2
     assert "--batch-size" in capsys.readouterr().err
+    assert cli.main(["data", "score", str(folder / "run"), str(other_size), "--refine-passes", "-1"]) == 2
+    assert "refine_passes=-1" in capsys.readouterr().err

@@ -52,6 +52,8 @@ def register(subparsers) -> None:
     p.add_argument("files", nargs="+", help="demo files (.hdf5) with the checkpoint's cameras and image size")
     p.add_argument("--batch-size", type=int, default=8, help="samples per forward pass (default 8)")
     p.add_argument("--seed", type=int, default=0, help="ghost-point sampling seed (default 0)")
+    p.add_argument("--refine-passes", type=int, default=None, metavar="N",
+                   help="inference refinement passes (default: the checkpoint config's refine_passes)")
     p.add_argument("--out", help="also write scores.json into this folder")
     p.set_defaults(func=_score)
 
@@ -128,8 +130,10 @@ def _validate(args: argparse.Namespace) -> int:
 def _score(args: argparse.Namespace) -> int:
     from act3d.workflows.demo_scores import score_demos, score_table, write_scores
 
-    scores = score_demos(args.checkpoint, args.files, batch_size=args.batch_size, seed=args.seed)
-    print(f"{scores['checkpoint']}: {scores['samples']} keyposes from {len(args.files)} file(s)")
+    scores = score_demos(args.checkpoint, args.files, batch_size=args.batch_size, seed=args.seed,
+                         refine_passes=args.refine_passes)
+    print(f"{scores['checkpoint']}: {scores['samples']} keyposes from {len(args.files)} file(s), "
+          f"{scores['refine_passes']} refinement pass(es)")
     print(score_table(scores))
     if args.out:
         print(f"scores: {write_scores(scores, args.out)}")

@@ -12,6 +12,7 @@ from tqdm import tqdm
 from act3d.data.dataset import KeyposeDataset
 from act3d.model import Act3D, Targets, prediction_errors
 from act3d.model.losses import WITHIN_2CM, WITHIN_5MM, rotation_angle
+from act3d.progress import progress_bar
 from act3d.train.config import TrainConfig
 from act3d.train.data import TrainData, batch_to_model
 from act3d.train.distributed import DistContext
@@ -21,14 +22,16 @@ from act3d.train.sampling import make_loader
 
 @torch.no_grad()
 def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batch_size: int, device: torch.device,
-             bf16: bool = False, seed: int = 0, cache: BackboneFeatureCache | None = None) -> dict[str, float]:
+             bf16: bool = False, seed: int = 0, cache: BackboneFeatureCache | None = None,
+             progress: str | None = None, refine_passes: int | None = None) -> dict[str, float]:
     """Offline metrics on dataset items ``indices`` (eval mode, the config's evaluation ghost points):
     position_error (m, final and per stage), position_within_2cm, position_within_5mm, rotation_error_deg,
     gripper_accuracy, collision_accuracy (fractions), averaged over samples; and per task
     ``<task>/position_error``, ``<task>/position_within_2cm`` (the mean error hides a task whose keyposes land
     on the wrong object), ``<task>/position_within_5mm`` (the precision a peg asks for) and
     ``<task>/rotation_error_deg``; and the same four per task and keypose index k (0 = the episode's first
-    keypose) as ``<task>/keypose<k>/...``: which step of a task is off."""
+    keypose) as ``<task>/keypose<k>/...``: which step of a task is off. ``progress``: a progress bar's label
+    (None: no bar). ``refine_passes``: the model's inference refinement passes (None: its config's)."""
     was_training = model.training
     model.eval()
     generator = torch.Generator(device=device).manual_seed(seed)
@@ -36,10 +39,13 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
     totals: dict[str, float] = {}
     groups: dict[str, list[tuple[float, float]]] = {}  # "<task>" and "<task>/keypose<k>" -> (metres, degrees)
     count = 0
-    for batch in make_loader(dataset, cache, chunks, 0):
+    batches = make_loader(dataset, cache, chunks, 0)
+    if progress is not None:
+        batches = progress_bar(batches, total=len(chunks), desc=progress, unit="batch")
+    for batch in batches:
         inputs, targets, features = batch_to_model(model, batch, device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            out = model(inputs, generator=generator, backbone_features=features)
+            out = model(inputs, generator=generator, backbone_features=features, refine_passes=refine_passes)
         n = targets.position.shape[0]
         for k, v in error_floats(out, targets).items():
             totals[k] = totals.get(k, 0.0) + v * n

@@ -23,22 +23,26 @@ from act3d.train.validation import evaluate, task_names
 SCORES_FILE = "scores.json"
 
 
-def score_demos(checkpoint: str | Path, demo_paths: Sequence[str | Path], batch_size: int = 8, seed: int = 0) -> dict:
-    """``{"checkpoint", "demos", "samples", "metrics"}``; metrics as :func:`evaluate` (metres, degrees,
-    fractions). The demos must hold the checkpoint's cameras at its image size."""
+def score_demos(checkpoint: str | Path, demo_paths: Sequence[str | Path], batch_size: int = 8, seed: int = 0,
+                refine_passes: int | None = None) -> dict:
+    """``{"checkpoint", "demos", "samples", "refine_passes", "metrics"}``; metrics as :func:`evaluate` (metres,
+    degrees, fractions). The demos must hold the checkpoint's cameras at its image size. ``refine_passes``:
+    the model's inference refinement passes (None: the checkpoint config's)."""
     if batch_size < 1:
         raise ConfigError(f"--batch-size: must be >= 1, got {batch_size}")
     path = resolve_pretrained_model(checkpoint)
-    policy = Act3DPolicy.from_checkpoint(path)
+    policy = Act3DPolicy.from_checkpoint(path, refine_passes=refine_passes)
+    passes = policy.model.config.checked_refine_passes(refine_passes)
     dataset = KeyposeDataset([str(p) for p in demo_paths], policy.cameras)
     size = tuple(dataset[0]["rgb"].shape[-2:])
     if size != policy.image_size:
         raise ConfigError(f"demos: images are {size[0]}x{size[1]}, the checkpoint was trained at "
                           f"{policy.image_size[0]}x{policy.image_size[1]} (record them with --image-size "
                           f"{policy.image_size[0]})")
-    metrics = evaluate(policy.model, dataset, list(range(len(dataset))), batch_size, torch.device("cpu"), seed=seed)
+    metrics = evaluate(policy.model, dataset, list(range(len(dataset))), batch_size, torch.device("cpu"), seed=seed,
+                       progress="scoring", refine_passes=passes)
     return {"checkpoint": str(path), "demos": [str(p) for p in demo_paths], "samples": len(dataset),
-            "metrics": metrics}
+            "refine_passes": passes, "metrics": metrics}
 
 
 def score_table(scores: dict) -> str:
