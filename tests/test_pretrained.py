@@ -18,7 +18,7 @@ BENCHMARK_TASKS = ["open_drawer", "pick_and_lift", "push_button", "put_block_in_
 # name -> (tasks it was trained on, tasks checked in simulation, episodes per task, successes required)
 SHIPPED = {
     "cpu-quickstart": (QUICKSTART_TASKS, QUICKSTART_TASKS, 4, 10),  # of 12; measured 96% over 225 episodes
-    "cpu-benchmark": (BENCHMARK_TASKS, ["reach_target", "push_button"], 3, 4),  # of 6; measured 96% and 88%
+    "cpu-benchmark": (BENCHMARK_TASKS, ["reach_target", "push_button"], 3, 4),  # of 6; measured 94.7% each
     # checked to load only: with a third checkpoint evaluated in the test process, the Ray tests later in the
     # suite failed to fork Ray's daemons ("Cannot allocate memory", one clean-clone CI run)
     "cpu-peract18": (list(SUITES["peract18"]), [], 0, 0),
