@@ -467,3 +467,12 @@ def test_anchor_noise_moves_the_one_training_anchor_off_the_truth_within_its_rad
     # evaluation is untouched: fine stages anchor at the previous selection
     ev = run(model, random_inputs(), target_position=target)
     assert torch.allclose(ev.stages[1].anchor, ev.stages[0].selected)
+
+
+def test_training_mode_runs_no_refinement_pass_even_without_ground_truth_anchors():
+    torch.manual_seed(0)
+    model = Act3D(small_config(refine_passes=2, anchor_to_ground_truth=False))
+    model.train()
+    out = model(random_inputs(), target_position=torch.zeros(B, 3))
+    assert len(out.stages) == 3  # the loss has one term per stage: a pass in training would not fit it
+    assert len(run(model, random_inputs()).stages) == 3 + 2 * 2

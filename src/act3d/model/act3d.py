@@ -273,11 +273,12 @@ class Act3D(nn.Module):
 
         target_position (B, 3): the true position; in training mode with ``anchor_to_ground_truth`` the
         fine stages are centred on it. num_ghost_points: total over stages (default: the config's
-        training or evaluation count, by ``self.training``; per stage, the same for refinement passes). generator: seeds ghost point sampling (one
-        for the batch, or one per element: :mod:`act3d.model.ghost_points`).
+        training or evaluation count, by ``self.training``); a refinement pass's stages get as many per stage.
+        generator: seeds ghost point sampling (one for the batch, or one per element:
+        :mod:`act3d.model.ghost_points`).
         backbone_features: the frozen backbone's maps for ``inputs.rgb`` flattened to (B * n_cam, ...),
         precomputed (feature cache): the backbone is skipped. refine_passes: inference refinement passes
-        (default: the config's ``refine_passes``; ignored in training with ground-truth anchors).
+        (default: the config's ``refine_passes``; none run in training mode).
         """
         cfg = self.config
         inputs.validate(needs_language=self.text_encoder is not None)
@@ -330,10 +331,10 @@ class Act3D(nn.Module):
         use_truth = self.training and cfg.anchor_to_ground_truth and target_position is not None
         # The stages in order, as (stage, pass): the coarse-to-fine stages (pass None), each fine stage anchored
         # at the previous selection (in training: every fine stage at the truth, or with ``anchor_noise`` at one
-        # point near it); then, at inference, each
-        # refinement pass runs the fine stages again, all anchored at the previous final position, with the
-        # query restarted from its stage-0 state: what training does with the prediction in the truth's place.
-        passes = 0 if use_truth else passes
+        # point near it); then, at inference (eval mode), each refinement pass runs the fine stages again, all
+        # anchored at the previous final position, with the query restarted from its stage-0 state: what
+        # training does with the prediction in the truth's place.
+        passes = 0 if self.training else passes
         plan = [(s, None) for s in range(cfg.num_stages)] + [
             (s, p) for p in range(passes) for s in range(1, cfg.num_stages)]
         query = self.query_embed.expand(B, 1, C)
