@@ -38,6 +38,11 @@ def test_scores_every_keypose_of_the_held_out_demos(trained, capsys):
     assert refined["refine_passes"] == 2 and scores["refine_passes"] == 0
     assert refined["metrics"]["position_error"] != m["position_error"]
     assert "position_error_stage6" in refined["metrics"] and "position_error_stage3" not in m
+    # so do the inference ghost points (the default is the config's evaluation count)
+    denser = score_demos(folder / "run", [held_out], num_ghost_points=3 * scores["num_ghost_points"])
+    assert scores["num_ghost_points"] == 300  # tiny_config's num_ghost_points_eval
+    assert denser["num_ghost_points"] == 3 * scores["num_ghost_points"]
+    assert denser["metrics"]["position_error"] != m["position_error"]
 
 
 def test_bad_input_names_the_problem(trained, tmp_path, capsys):
@@ -53,3 +58,5 @@ def test_bad_input_names_the_problem(trained, tmp_path, capsys):
     assert "--batch-size" in capsys.readouterr().err
     assert cli.main(["data", "score", str(folder / "run"), str(other_size), "--refine-passes", "-1"]) == 2
     assert "refine_passes=-1" in capsys.readouterr().err
+    assert cli.main(["data", "score", str(folder / "run"), str(other_size), "--ghost-points", "2"]) == 2
+    assert "--ghost-points: must be >= 3" in capsys.readouterr().err

@@ -54,6 +54,8 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="ghost-point sampling seed (default 0)")
     p.add_argument("--refine-passes", type=int, default=None, metavar="N",
                    help="inference refinement passes (default: the checkpoint config's refine_passes)")
+    p.add_argument("--ghost-points", type=int, default=None, metavar="N",
+                   help="inference ghost points over all stages (default: the checkpoint config's)")
     p.add_argument("--out", help="also write scores.json into this folder")
     p.set_defaults(func=_score)
 
@@ -131,9 +133,9 @@ def _score(args: argparse.Namespace) -> int:
     from act3d.workflows.demo_scores import score_demos, score_table, write_scores
 
     scores = score_demos(args.checkpoint, args.files, batch_size=args.batch_size, seed=args.seed,
-                         refine_passes=args.refine_passes)
+                         refine_passes=args.refine_passes, num_ghost_points=args.ghost_points)
     print(f"{scores['checkpoint']}: {scores['samples']} keyposes from {len(args.files)} file(s), "
-          f"{scores['refine_passes']} refinement pass(es)")
+          f"{scores['refine_passes']} refinement pass(es), {scores['num_ghost_points']} ghost points")
     print(score_table(scores))
     if args.out:
         print(f"scores: {write_scores(scores, args.out)}")

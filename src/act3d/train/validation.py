@@ -23,7 +23,8 @@ from act3d.train.sampling import make_loader
 @torch.no_grad()
 def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batch_size: int, device: torch.device,
              bf16: bool = False, seed: int = 0, cache: BackboneFeatureCache | None = None,
-             progress: str | None = None, refine_passes: int | None = None) -> dict[str, float]:
+             progress: str | None = None, refine_passes: int | None = None,
+             num_ghost_points: int | None = None) -> dict[str, float]:
     """Offline metrics on dataset items ``indices`` (eval mode, the config's evaluation ghost points):
     position_error (m, final and per stage), position_within_2cm, position_within_5mm, rotation_error_deg,
     gripper_accuracy, collision_accuracy (fractions), averaged over samples; and per task
@@ -31,7 +32,8 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
     on the wrong object), ``<task>/position_within_5mm`` (the precision a peg asks for) and
     ``<task>/rotation_error_deg``; and the same four per task and keypose index k (0 = the episode's first
     keypose) as ``<task>/keypose<k>/...``: which step of a task is off. ``progress``: a progress bar's label
-    (None: no bar). ``refine_passes``: the model's inference refinement passes (None: its config's)."""
+    (None: no bar). ``refine_passes``: the model's inference refinement passes (None: its config's);
+    ``num_ghost_points``: inference ghost points over all stages (None: its config's evaluation count)."""
     was_training = model.training
     model.eval()
     generator = torch.Generator(device=device).manual_seed(seed)
@@ -45,7 +47,8 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
     for batch in batches:
         inputs, targets, features = batch_to_model(model, batch, device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            out = model(inputs, generator=generator, backbone_features=features, refine_passes=refine_passes)
+            out = model(inputs, generator=generator, backbone_features=features, refine_passes=refine_passes,
+                        num_ghost_points=num_ghost_points)
         n = targets.position.shape[0]
         for k, v in error_floats(out, targets).items():
             totals[k] = totals.get(k, 0.0) + v * n

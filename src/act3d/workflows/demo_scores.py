@@ -24,15 +24,20 @@ SCORES_FILE = "scores.json"
 
 
 def score_demos(checkpoint: str | Path, demo_paths: Sequence[str | Path], batch_size: int = 8, seed: int = 0,
-                refine_passes: int | None = None) -> dict:
-    """``{"checkpoint", "demos", "samples", "refine_passes", "metrics"}``; metrics as :func:`evaluate` (metres,
-    degrees, fractions). The demos must hold the checkpoint's cameras at its image size. ``refine_passes``:
-    the model's inference refinement passes (None: the checkpoint config's)."""
+                refine_passes: int | None = None, num_ghost_points: int | None = None) -> dict:
+    """``{"checkpoint", "demos", "samples", "refine_passes", "num_ghost_points", "metrics"}``; metrics as
+    :func:`evaluate` (metres, degrees, fractions). The demos must hold the checkpoint's cameras at its image
+    size. ``refine_passes``: the model's inference refinement passes; ``num_ghost_points``: its inference
+    ghost points over all stages (None: the checkpoint config's, for either)."""
     if batch_size < 1:
         raise ConfigError(f"--batch-size: must be >= 1, got {batch_size}")
     path = resolve_pretrained_model(checkpoint)
-    policy = Act3DPolicy.from_checkpoint(path, refine_passes=refine_passes)
-    passes = policy.model.config.checked_refine_passes(refine_passes)
+    policy = Act3DPolicy.from_checkpoint(path)
+    config = policy.model.config
+    passes = config.checked_refine_passes(refine_passes)
+    if num_ghost_points is not None and num_ghost_points < config.num_stages:
+        raise ConfigError(f"--ghost-points: must be >= {config.num_stages} (one per stage), got {num_ghost_points}")
+    ghost_points = num_ghost_points or config.num_ghost_points_eval
     dataset = KeyposeDataset([str(p) for p in demo_paths], policy.cameras)
     size = tuple(dataset[0]["rgb"].shape[-2:])
     if size != policy.image_size:
@@ -40,9 +45,9 @@ def score_demos(checkpoint: str | Path, demo_paths: Sequence[str | Path], batch_
                           f"{policy.image_size[0]}x{policy.image_size[1]} (record them with --image-size "
                           f"{policy.image_size[0]})")
     metrics = evaluate(policy.model, dataset, list(range(len(dataset))), batch_size, torch.device("cpu"), seed=seed,
-                       progress="scoring", refine_passes=passes)
+                       progress="scoring", refine_passes=passes, num_ghost_points=ghost_points)
     return {"checkpoint": str(path), "demos": [str(p) for p in demo_paths], "samples": len(dataset),
-            "refine_passes": passes, "metrics": metrics}
+            "refine_passes": passes, "num_ghost_points": ghost_points, "metrics": metrics}
 
 
 def score_table(scores: dict) -> str:
