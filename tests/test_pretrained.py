@@ -15,6 +15,8 @@ QUICKSTART_TASKS = ["reach_target", "push_button", "pick_and_lift"]
 # the names at training time: "stack_blocks" was then act3d8's task, now called stack_blocks_on_block
 BENCHMARK_TASKS = ["open_drawer", "pick_and_lift", "push_button", "put_block_in_container", "put_nut_on_peg",
                    "reach_target", "slide_block_to_target", "stack_blocks"]
+# name -> the named config whose inference settings (ghost points, refinement passes) it ships with
+INFERENCE_CONFIG = {"cpu-quickstart": "cpu-quickstart", "cpu-benchmark": "cpu-benchmark", "cpu-peract18": "cpu-quickstart"}
 # name -> (tasks it was trained on, tasks checked in simulation, episodes per task, successes required)
 SHIPPED = {
     "cpu-quickstart": (QUICKSTART_TASKS, QUICKSTART_TASKS, 4, 10),  # of 12; measured 96% over 225 episodes
@@ -27,11 +29,14 @@ SIMULATED = sorted(name for name, (_, tasks, _, _) in SHIPPED.items() if tasks)
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
-def test_shipped_checkpoint_matches_the_cpu_quickstart_config(name):
+def test_shipped_checkpoint_matches_its_training_and_inference_configs(name):
     saved = Act3DConfig.load(resolve_pretrained_model(PRETRAINED / name) / "config.json")
     quickstart = load_train_config("cpu-quickstart").model
-    for field in ("backbone", "language", "embedding_dim", "token_colour", "num_ghost_points_eval"):
+    for field in ("backbone", "language", "embedding_dim", "token_colour"):
         assert getattr(saved, field) == getattr(quickstart, field), field
+    inference = load_train_config(INFERENCE_CONFIG[name]).model
+    for field in ("num_ghost_points_eval", "refine_passes"):
+        assert getattr(saved, field) == getattr(inference, field), field
     assert saved.extra["cameras"] == ["front", "left_shoulder", "right_shoulder", "wrist"]
     assert set(saved.extra["workspace_bounds"]["tasks"]) == set(SHIPPED[name][0])
 
