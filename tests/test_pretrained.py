@@ -16,7 +16,8 @@ QUICKSTART_TASKS = ["reach_target", "push_button", "pick_and_lift"]
 BENCHMARK_TASKS = ["open_drawer", "pick_and_lift", "push_button", "put_block_in_container", "put_nut_on_peg",
                    "reach_target", "slide_block_to_target", "stack_blocks"]
 # name -> the named config whose inference settings (ghost points, refinement passes) it ships with
-INFERENCE_CONFIG = {"cpu-quickstart": "cpu-quickstart", "cpu-benchmark": "cpu-benchmark", "cpu-peract18": "cpu-quickstart"}
+INFERENCE_CONFIG = {"cpu-quickstart": "cpu-quickstart", "cpu-benchmark": "cpu-benchmark",
+                    "cpu-peract18": "cpu-quickstart"}
 # name -> (tasks it was trained on, tasks checked in simulation, episodes per task, successes required)
 SHIPPED = {
     "cpu-quickstart": (QUICKSTART_TASKS, QUICKSTART_TASKS, 4, 10),  # of 12; measured 96% over 225 episodes
