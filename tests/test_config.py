@@ -150,6 +150,20 @@ def test_shipped_model_configs_still_load(name):
     assert isinstance(config.workspace_lower, tuple) and config.extra["image_size"] == [128, 128]
 
 
+def test_ghost_point_counts_default_to_the_config_and_need_one_per_stage():
+    config = Act3DConfig(num_ghost_points_train=900, num_ghost_points_eval=3000)  # three stages
+    assert config.checked_num_ghost_points(None) == 3000
+    assert config.checked_num_ghost_points(None, training=True) == 900
+    assert config.checked_num_ghost_points(3) == 3
+    for count in (2, 0, -10):  # 0 is refused, not read as "the config's count"
+        with pytest.raises(ConfigError, match=rf"^--ghost-points={count}: must be >= 3 \(at least one per stage"):
+            config.checked_num_ghost_points(count, name="--ghost-points")
+    with pytest.raises(ConfigError, match=r"^num_ghost_points_eval=2: must be >= 3"):
+        Act3DConfig(num_ghost_points_eval=2).validate()
+    with pytest.raises(ConfigError, match=r"^num_ghost_points_train=1: must be >= 2"):
+        Act3DConfig(num_ghost_points_train=1, num_stages=2, ball_diameters=[0.08]).validate()
+
+
 def test_model_config_json_is_checked_by_field():
     with pytest.raises(ConfigError, match="unknown config field num_ghost_points_evals"):
         Act3DConfig.from_dict({"num_ghost_points_evals": 3})

@@ -59,4 +59,4 @@ def test_bad_input_names_the_problem(trained, tmp_path, capsys):
     assert cli.main(["data", "score", str(folder / "run"), str(other_size), "--refine-passes", "-1"]) == 2
     assert "refine_passes=-1" in capsys.readouterr().err
     assert cli.main(["data", "score", str(folder / "run"), str(other_size), "--ghost-points", "2"]) == 2
-    assert "--ghost-points: must be >= 3" in capsys.readouterr().err
+    assert "--ghost-points=2: must be >= 3" in capsys.readouterr().err

@@ -65,7 +65,9 @@ def test_an_interrupted_evaluation_resumes_with_the_same_records(tmp_path, monke
     assert "goal_backoff 0.0 there, 0.01 here" in capsys.readouterr().err
     assert (cut / "episodes.jsonl").read_bytes() == log and (cut / "results.json").read_bytes() == results
     assert report["refine_passes"] == 0 and "Refinement passes: 0" in (cut / "report.md").read_text()
-    for passes, message in (("1", "refine_passes 0 there, 1 here"), ("-1", "refine_passes=-1: must be >= 0")):
-        assert main(["eval", str(checkpoint), *ARGS, "--out", str(cut), "--resume", "--refine-passes", passes]) != 0
+    for flag, value, message in (("--refine-passes", "1", "refine_passes 0 there, 1 here"),
+                                 ("--refine-passes", "-1", "refine_passes=-1: must be >= 0"),
+                                 ("--ghost-points", "0", "--ghost-points=0: must be >= 3")):
+        assert main(["eval", str(checkpoint), *ARGS, "--out", str(cut), "--resume", flag, value]) != 0
         assert message in capsys.readouterr().err
         assert (cut / "episodes.jsonl").read_bytes() == log and (cut / "results.json").read_bytes() == results

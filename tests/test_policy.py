@@ -144,3 +144,10 @@ def test_refine_passes_override_the_config_and_are_checked(policy):
     assert len(policy.predict_batch([obs], with_stages=True)[0].info["stages"]) == 3  # the config's 0
     with pytest.raises(ConfigError, match="refine_passes=-1"):
         Act3DPolicy(policy.model, refine_passes=-1)
+
+
+def test_ghost_point_count_is_checked_when_the_policy_is_built(policy):
+    for count in (0, 2, -1):  # the tiny model has 3 stages
+        with pytest.raises(ConfigError, match=rf"^num_ghost_points={count}: must be >= 3"):
+            Act3DPolicy(policy.model, num_ghost_points=count)
+    assert Act3DPolicy(policy.model, num_ghost_points=3).predict_batch([make_observation()])[0].position.shape == (3,)

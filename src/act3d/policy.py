@@ -64,6 +64,7 @@ class Act3DPolicy:
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.bf16 = use_bf16(bf16, self.device)
+        model.config.checked_num_ghost_points(num_ghost_points)
         self.num_ghost_points = num_ghost_points
         model.config.checked_refine_passes(refine_passes)
         self.refine_passes = refine_passes

@@ -287,10 +287,7 @@ class Act3D(nn.Module):
             raise InputError(f"target_position: expected shape ({inputs.rgb.shape[0]}, 3), "
                              f"got {tuple(target_position.shape)}")
         B, n_cam, _, H, W = inputs.rgb.shape
-        per_stage = (num_ghost_points or (cfg.num_ghost_points_train if self.training
-                                          else cfg.num_ghost_points_eval)) // cfg.num_stages
-        if per_stage < 1:
-            raise InputError(f"num_ghost_points={num_ghost_points}: needs at least one per stage")
+        per_stage = cfg.checked_num_ghost_points(num_ghost_points, self.training) // cfg.num_stages
         lower, upper = self.workspace_lower, self.workspace_upper
 
         # --- visual tokens lifted to 3D ---

@@ -121,8 +121,7 @@ class Act3DConfig(typed_config.TypedConfig):
         if any(d <= 0 for d in self.ball_diameters):
             raise ConfigError(f"ball_diameters={self.ball_diameters}: must be positive")
         for name in ("num_ghost_points_train", "num_ghost_points_eval"):
-            if getattr(self, name) < self.num_stages:
-                raise ConfigError(f"{name}={getattr(self, name)}: needs at least one per stage")
+            self.checked_num_ghost_points(getattr(self, name), name=name)
         self.checked_refine_passes(self.refine_passes)
         smallest_ball = min(self.ball_diameters, default=0.0) / 2
         if self.anchor_noise < 0 or (self.anchor_noise > 0 and self.anchor_noise >= smallest_ball):
@@ -152,6 +151,18 @@ class Act3DConfig(typed_config.TypedConfig):
             raise ConfigError(f"refine_passes={passes}: must be >= 0, and 0 with a single stage "
                               f"(num_stages={self.num_stages}: there is no fine stage to run again)")
         return passes
+
+    def checked_num_ghost_points(self, count: int | None, training: bool = False,
+                                 name: str = "num_ghost_points") -> int:
+        """``count`` ghost points over all stages (None: this config's evaluation count, or with ``training``
+        its training count) after checking there is at least one per stage, else :class:`ConfigError` naming
+        ``name`` (the argument or flag the count came from)."""
+        if count is None:
+            return self.num_ghost_points_train if training else self.num_ghost_points_eval
+        if count < self.num_stages:
+            raise ConfigError(f"{name}={count}: must be >= {self.num_stages} (at least one per stage, "
+                              f"num_stages={self.num_stages})")
+        return count
 
     def stage_temperatures(self) -> tuple[float, ...]:
         """The soft-target temperature of each stage (metres)."""

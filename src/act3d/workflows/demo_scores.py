@@ -35,9 +35,7 @@ def score_demos(checkpoint: str | Path, demo_paths: Sequence[str | Path], batch_
     policy = Act3DPolicy.from_checkpoint(path)
     config = policy.model.config
     passes = config.checked_refine_passes(refine_passes)
-    if num_ghost_points is not None and num_ghost_points < config.num_stages:
-        raise ConfigError(f"--ghost-points: must be >= {config.num_stages} (one per stage), got {num_ghost_points}")
-    ghost_points = num_ghost_points or config.num_ghost_points_eval
+    ghost_points = config.checked_num_ghost_points(num_ghost_points, name="--ghost-points")
     dataset = KeyposeDataset([str(p) for p in demo_paths], policy.cameras)
     size = tuple(dataset[0]["rgb"].shape[-2:])
     if size != policy.image_size:

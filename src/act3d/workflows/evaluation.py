@@ -248,10 +248,10 @@ def evaluate_checkpoint(
     size = image_size or int(model_config.extra.get("image_size", [128])[0])
     quality = checkpoint_render_quality(model_config.extra)
     config = EnvConfig(image_size=size, camera_noise=camera_noise, render_quality=quality, planner=planner)
+    ghost_points = model_config.checked_num_ghost_points(num_ghost_points, name="--ghost-points")
+    passes = model_config.checked_refine_passes(refine_passes)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ghost_points = num_ghost_points or model_config.num_ghost_points_eval
-    passes = model_config.checked_refine_passes(refine_passes)
     identity = {"model_sha256": pretrained_sha256(path), "seed": seed, "num_ghost_points": ghost_points,
                 "refine_passes": passes, "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
                 "max_keyposes": max_keyposes, "stop_on_repeat": stop_on_repeat, "goal_backoff": goal_backoff,
