@@ -12,16 +12,13 @@ from act3d.train.config import load_train_config
 
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 QUICKSTART_TASKS = ["reach_target", "push_button", "pick_and_lift"]
-# the names at training time: "stack_blocks" was then act3d8's task, now called stack_blocks_on_block
-BENCHMARK_TASKS = ["open_drawer", "pick_and_lift", "push_button", "put_block_in_container", "put_nut_on_peg",
-                   "reach_target", "slide_block_to_target", "stack_blocks"]
 # name -> the named config whose inference settings (ghost points, refinement passes) it ships with
 INFERENCE_CONFIG = {"cpu-quickstart": "cpu-quickstart", "cpu-benchmark": "cpu-benchmark",
                     "cpu-peract18": "cpu-quickstart"}
 # name -> (tasks it was trained on, tasks checked in simulation, episodes per task, successes required)
 SHIPPED = {
     "cpu-quickstart": (QUICKSTART_TASKS, QUICKSTART_TASKS, 4, 10),  # of 12; measured 96% over 225 episodes
-    "cpu-benchmark": (BENCHMARK_TASKS, ["reach_target", "push_button"], 3, 4),  # of 6; measured 94.7% each
+    "cpu-benchmark": (list(SUITES["act3d8"]), ["reach_target", "push_button"], 3, 4),  # of 6 (measured: its README)
     # checked to load only: with a third checkpoint evaluated in the test process, the Ray tests later in the
     # suite failed to fork Ray's daemons ("Cannot allocate memory", one clean-clone CI run)
     "cpu-peract18": (list(SUITES["peract18"]), [], 0, 0),
