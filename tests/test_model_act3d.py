@@ -277,7 +277,10 @@ def test_checkpoint_with_mismatched_config_names_the_field(tmp_path):
         ("target_temperature", 0.0, "target_temperature"),
         ("refine_passes", -1, "refine_passes"),
         ("anchor_noise", -0.001, "anchor_noise"),
-        ("anchor_noise", 0.02, "anchor_noise=0.02: must be >= 0 and below the smallest fine ball's radius"),
+        ("anchor_noise", 0.02, r"anchor_noise=0.02: must be >= 0 and below its fine ball's radius \(0.02 m"),
+        ("anchor_noise", (0.05, 0.02), r"anchor_noise=\(0.05, 0.02\): must be .* radius \(0.02 m"),
+        ("anchor_noise", (0.08, 0.01), r"anchor_noise=\(0.08, 0.01\): must be .* radius \(0.08 m"),
+        ("anchor_noise", (0.05, 0.01, 0.01), "anchor_noise=.*needs one value, or 2"),
     ],
 )
 def test_invalid_config_names_the_field(field, value, message):
@@ -467,6 +470,31 @@ def test_anchor_noise_moves_the_one_training_anchor_off_the_truth_within_its_rad
     # evaluation is untouched: fine stages anchor at the previous selection
     ev = run(model, random_inputs(), target_position=target)
     assert torch.allclose(ev.stages[1].anchor, ev.stages[0].selected)
+
+
+def test_per_stage_anchor_noise_draws_one_anchor_per_fine_stage_within_its_radius():
+    torch.manual_seed(0)
+    model = Act3D(small_config(anchor_noise=(0.05, 0.01)))
+    model.train()
+    target = torch.tensor([[0.1, 0.1, 0.2], [-0.2, 0.0, 0.1]])
+    firsts, seconds = [], []
+    for seed in range(20):
+        out = model(random_inputs(), target_position=target, generator=torch.Generator().manual_seed(seed))
+        firsts.append(out.stages[1].anchor)
+        seconds.append(out.stages[2].anchor)
+    first = (torch.stack(firsts) - target).norm(dim=-1)  # (20, B)
+    second = (torch.stack(seconds) - target).norm(dim=-1)
+    assert first.max() <= 0.05 + 1e-6 and first.mean() > 0.025  # uniform in the 5 cm ball (mean 3.75 cm)
+    assert second.max() <= 0.01 + 1e-6 and second.min() > 0 and second.mean() > 0.005
+    # the fine stages' ghost points sit in their own anchor's ball, so the truth is inside each ball
+    for s, diameter in ((1, 0.16), (2, 0.04)):
+        assert ((out.stages[s].ghost_points - out.stages[s].anchor[:, None]).norm(dim=-1) <= diameter / 2 + 1e-6).all()
+    # a shared value in a list is the one shared anchor's
+    assert small_config(anchor_noise=[0.01]).anchor_noise == 0.01
+    # evaluation is untouched: fine stages anchor at the previous selection
+    ev = run(model, random_inputs(), target_position=target)
+    assert torch.allclose(ev.stages[1].anchor, ev.stages[0].selected)
+    assert torch.allclose(ev.stages[2].anchor, ev.stages[1].selected)
 
 
 def test_training_mode_runs_no_refinement_pass_even_without_ground_truth_anchors():

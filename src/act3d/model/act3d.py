@@ -328,9 +328,9 @@ class Act3D(nn.Module):
         use_truth = self.training and cfg.anchor_to_ground_truth and target_position is not None
         # The stages in order, as (stage, pass): the coarse-to-fine stages (pass None), each fine stage anchored
         # at the previous selection (in training: every fine stage at the truth, or with ``anchor_noise`` at one
-        # point near it); then, at inference (eval mode), each refinement pass runs the fine stages again, all
-        # anchored at the previous final position, with the query restarted from its stage-0 state: what
-        # training does with the prediction in the truth's place.
+        # point near it, or at one point per stage); then, at inference (eval mode), each refinement pass runs
+        # the fine stages again, all anchored at the previous final position, with the query restarted from its
+        # stage-0 state: what training does with the prediction in the truth's place.
         passes = 0 if self.training else passes
         plan = [(s, None) for s in range(cfg.num_stages)] + [
             (s, p) for p in range(passes) for s in range(1, cfg.num_stages)]
@@ -349,11 +349,12 @@ class Act3D(nn.Module):
                         anchor, query = clamp_to_box(stages[-1].selected, lower, upper), query_after_coarse
                     elif refine_pass is None and not use_truth:
                         anchor = clamp_to_box(stages[-1].selected, lower, upper)
-                    elif refine_pass is None and anchor is None:  # training: one anchor for every fine stage
+                    elif refine_pass is None and (anchor is None or cfg.per_stage_anchors()):
+                        # training: one anchor for every fine stage, or one per stage
                         anchor = clamp_to_box(target_position.float(), lower, upper)
-                        if cfg.anchor_noise > 0:
+                        if (noise := cfg.stage_anchor_noise(s)) > 0:
                             anchor = clamp_to_box(
-                                sample_in_ball(anchor, 1, 2 * cfg.anchor_noise, generator)[:, 0], lower, upper)
+                                sample_in_ball(anchor, 1, 2 * noise, generator)[:, 0], lower, upper)
                     ghost = sample_in_ball(anchor, per_stage, cfg.ball_diameters[s - 1], generator)
                     if cfg.fine_context == "global_coarse":
                         context = coarse_context

@@ -53,10 +53,13 @@ class Act3DConfig(typed_config.TypedConfig):
     fine_context: str = "local_fine"  # "global_coarse": fine stages attend to all coarse tokens
     weight_tying: bool = True  # the same attention modules serve every stage
     anchor_to_ground_truth: bool = True  # training: centre fine stages on the true position
-    # metres (not in the paper): with ground-truth anchors, the fine stages' one anchor is drawn uniformly in
-    # the ball of this radius around the true position, per sample, so the fine stages and the query (which
-    # predicts the rotation) also learn off-centre anchors, as a refinement pass meets them; 0 = the truth
-    anchor_noise: float = 0.0
+    # metres (not in the paper): with ground-truth anchors, training anchors are drawn uniformly in the ball
+    # of this radius around the true position, per sample, so the fine stages and the query (which predicts
+    # the rotation) also learn off-centre anchors, as inference meets them; 0 = the truth. One value: the fine
+    # stages share one anchor (and one fine context). One value per fine stage: each fine stage draws its own
+    # anchor, so stage 1 can learn the error of stage 0's selection (a few cm with 1,000 coarse ghost points in
+    # a benchmark workspace) and the last stage the millimetre error of stage 1's.
+    anchor_noise: float | CommaList[tuple[float, ...]] = 0.0
     regress_offset: bool = False  # add a regressed offset to the last stage's selected point
     # every stage also scores the current gripper position as one more ghost point, so a keypose that
     # stays where the gripper is (a grasp or a release) can be chosen exactly (not in the paper)
@@ -88,6 +91,9 @@ class Act3DConfig(typed_config.TypedConfig):
         self.ball_diameters = tuple(float(d) for d in self.ball_diameters)
         if isinstance(self.target_temperature, list | tuple):
             self.target_temperature = tuple(float(t) for t in self.target_temperature)
+        if isinstance(self.anchor_noise, list | tuple):  # one value in a list is the shared anchor's
+            noise = tuple(float(r) for r in self.anchor_noise)
+            self.anchor_noise = noise[0] if len(noise) == 1 else noise
         self.workspace_lower = tuple(float(v) for v in self.workspace_lower)
         self.workspace_upper = tuple(float(v) for v in self.workspace_upper)
         self.validate()
@@ -123,10 +129,7 @@ class Act3DConfig(typed_config.TypedConfig):
         for name in ("num_ghost_points_train", "num_ghost_points_eval"):
             self.checked_num_ghost_points(getattr(self, name), name=name)
         self.checked_refine_passes(self.refine_passes)
-        smallest_ball = min(self.ball_diameters, default=0.0) / 2
-        if self.anchor_noise < 0 or (self.anchor_noise > 0 and self.anchor_noise >= smallest_ball):
-            raise ConfigError(f"anchor_noise={self.anchor_noise}: must be >= 0 and below the smallest fine ball's "
-                              f"radius ({smallest_ball:g} m), so the true position stays inside every fine ball")
+        self._check_anchor_noise()
         if self.num_fine_tokens is not None and self.num_fine_tokens < 1:
             raise ConfigError(f"num_fine_tokens={self.num_fine_tokens}: must be >= 1 or None")
         if len(self.workspace_lower) != 3 or len(self.workspace_upper) != 3:
@@ -163,6 +166,30 @@ class Act3DConfig(typed_config.TypedConfig):
             raise ConfigError(f"{name}={count}: must be >= {self.num_stages} (at least one per stage, "
                               f"num_stages={self.num_stages})")
         return count
+
+    def _check_anchor_noise(self) -> None:
+        noise = self.anchor_noise
+        if isinstance(noise, tuple):
+            if len(noise) != self.num_stages - 1:
+                raise ConfigError(f"anchor_noise={noise}: needs one value, or {self.num_stages - 1} (one per stage "
+                                  f"after the first) for num_stages={self.num_stages}")
+            pairs = zip(noise, [d / 2 for d in self.ball_diameters], strict=True)
+        else:
+            pairs = [(noise, min(self.ball_diameters, default=0.0) / 2)]
+        for r, radius in pairs:
+            if r < 0 or (r > 0 and r >= radius):
+                raise ConfigError(f"anchor_noise={self.anchor_noise}: must be >= 0 and below its fine ball's radius "
+                                  f"({radius:g} m; for one shared value the smallest ball's), so the true position "
+                                  "stays inside the ball")
+
+    def per_stage_anchors(self) -> bool:
+        """True when each fine stage draws its own training anchor (``anchor_noise`` has one value per stage)."""
+        return isinstance(self.anchor_noise, tuple)
+
+    def stage_anchor_noise(self, stage: int) -> float:
+        """Training anchor-noise radius (metres) of fine stage ``stage`` (1 .. num_stages - 1)."""
+        noise = self.anchor_noise
+        return float(noise[stage - 1]) if isinstance(noise, tuple) else float(noise)
 
     def stage_temperatures(self) -> tuple[float, ...]:
         """The soft-target temperature of each stage (metres)."""
