@@ -35,17 +35,18 @@ def test_named_configs_load_and_validate(name):
 def test_cpu_benchmark_is_the_quickstart_config_with_the_benchmark_settings():
     """``cpu-benchmark`` is the recipe of the README's whole-benchmark run: ``cpu-quickstart`` with a
     per-process batch of 4 (``--procs 2``: global 8), 10,000 steps, the finer rotary scale, the
-    sharper last stage, 2 inference refinement passes, 1 cm of anchor noise in training and validation every
-    2,500 steps, nothing else."""
+    sharper last stage, 2 inference refinement passes, per-stage anchor noise in training (6 cm for stage 1,
+    1.5 cm for stage 2) and validation every 2,500 steps, nothing else."""
     from dataclasses import asdict
 
     named = asdict(load_train_config("cpu-benchmark"))
     spelled = asdict(load_train_config("cpu-quickstart", [
         "optim.batch_size=4", "optim.steps=10000", "model.position_scale=200",
-        "model.target_temperature=0.01,0.01,0.0025", "model.refine_passes=2", "model.anchor_noise=0.01",
+        "model.target_temperature=0.01,0.01,0.0025", "model.refine_passes=2", "model.anchor_noise=0.06,0.015",
         "log.val_every=2500", "output_dir=outputs/cpu-benchmark"]))
     assert named == spelled
     assert named["model"]["target_temperature"] == (0.01, 0.01, 0.0025)
+    assert named["model"]["anchor_noise"] == (0.06, 0.015)
 
 
 def test_overrides_and_round_trip(tmp_path):
