@@ -10,6 +10,8 @@ steps, the first 10 (warm-up) left out, median over the rest. ``before`` runs th
 alternate round by round so machine drift hits them alike. Validation is off and the feature cache is
 built once, before any timing, in ``--cache-dir`` (both checkouts share its format).
 
+``--set KEY=VALUE ...`` adds config overrides to every run (after each variant's), the profile included.
+
 ``--profile-steps N`` adds a phase breakdown of the current code (``build_training`` + ``train_step``
 under ``torch.profiler``, in seconds per step): data (waiting for the loader), to_model, forward, loss,
 backward, optimizer, and inside forward: fpn, lifting, language, stage0..2. Profiled times include the
@@ -40,6 +42,9 @@ VARIANTS: dict[str, tuple[str, list[str], int]] = {
     "current_batch16": ("current", ["optim.batch_size=16"], 1),
     "current_bf16": ("current", ["optim.bf16=on"], 1),
     "current_2procs_bf16": ("current", ["optim.batch_size=4", "optim.bf16=on"], 2),
+    # training anchors (cpu-benchmark's recipe): one shared anchor and fine context, or one per fine stage
+    "current_2procs_anchor_shared": ("current", ["optim.batch_size=4", "model.anchor_noise=0.01"], 2),
+    "current_2procs_anchor_per_stage": ("current", ["optim.batch_size=4", "model.anchor_noise=0.06,0.015"], 2),
 }
 PHASES = ("data", "to_model", "forward", "loss", "backward", "optimizer",
           "fpn", "lifting", "language", "stage0", "stage1", "stage2")
@@ -48,7 +53,8 @@ RATE = re.compile(r"^step (\d+)/\d+: loss [-\d.e+naif]+, ([\d.]+) samples/s")
 
 def _train_args(args, overrides: list[str], steps: int, out: str) -> list[str]:
     sets = [f"data.paths={args.data}", f"data.cache_dir={args.cache_dir}", f"optim.steps={steps}",
-            "data.val_fraction=0", "log.every=10", f"log.val_every={steps}", f"checkpoint.every={steps}", *overrides]
+            "data.val_fraction=0", "log.every=10", f"log.val_every={steps}", f"checkpoint.every={steps}", *overrides,
+            *args.set]
     return ["-m", "act3d.cli", "train", "--config", "cpu-quickstart", "--out", out, "--set", *sets]
 
 
@@ -82,7 +88,7 @@ def _training(args, steps: int):
     from act3d.train.loop import build_training
 
     config = load_train_config("cpu-quickstart", [
-        f"data.paths={args.data}", f"data.cache_dir={args.cache_dir}", f"optim.steps={steps}"])
+        f"data.paths={args.data}", f"data.cache_dir={args.cache_dir}", f"optim.steps={steps}", *args.set])
     config.output_dir = tempfile.mkdtemp(prefix="bench_train_inproc_")
     data = prepare_data(config)
     d = setup_distributed(config)
@@ -176,6 +182,8 @@ def main() -> None:
     p.add_argument("--profile-steps", type=int, default=0, help="add a profiled phase breakdown over N steps")
     p.add_argument("--compile-steps", type=int, default=0,
                    help="add eager vs torch.compile'd attention layers over N steps (in this process)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="config overrides for every run, after each variant's (e.g. model.anchor_noise=0.06,0.015)")
     p.add_argument("--cache-dir", default=os.path.join(tempfile.gettempdir(), "act3d_bench_train_cache"))
     args = p.parse_args()
     args.cwd = os.getcwd()
@@ -193,7 +201,8 @@ def main() -> None:
         for v in names:
             runs[v].append(time_variant(v, args, args.steps))
             print(f"round {r + 1} {v}: {runs[v][-1]['samples_per_s']:.1f} samples/s", file=sys.stderr, flush=True)
-    report: dict = {"data": args.data, "config": "cpu-quickstart", "batch_size": 8, "steps": args.steps,
+    report: dict = {"data": args.data, "config": "cpu-quickstart", "batch_size": 8, "set": args.set,
+                    "steps": args.steps,
                     "rounds": args.rounds, "cpu_count": os.cpu_count(), "variants": {}}
     for v in names:
         checkout, overrides, procs = VARIANTS[v]
