@@ -105,6 +105,32 @@ def test_pick_and_lift_repeats_skips_symmetry_and_rotation(episode):
     assert got["category"] == "goal_in_collision" and got["expert_keypose"] == 1
 
 
+def test_slide_pushing_toward_the_other_target_is_wrong_object():
+    env = SimEnv("slide_block_to_target")
+    env.reset(SEED, 0, cameras=False)
+    expert, objects = env.task.expert(env.scene), object_points("slide_block_to_target", env.scene)
+    distractors = env.task.distractor_experts(env.scene)
+    env.close()
+    assert len(distractors) == 1 and len(distractors[0]) == len(expert)
+    other = distractors[0]
+    # the same block, the other target: the start is the same, the point behind the block is not
+    assert np.allclose(other[0].position, expert[0].position)
+    assert np.linalg.norm(np.asarray(other[1].position) - expert[1].position) > 0.08
+
+    def judged(keyposes, alternatives):
+        return categorise("slide_block_to_target", expert, objects, keyposes, [None] * len(keyposes), alternatives)
+
+    wrong_side = [expert[0], other[1]]
+    assert judged(wrong_side, distractors)["category"] == "wrong_object"
+    assert judged(wrong_side, ())["category"] == "position"  # the point behind lies at no object
+    # as far off, but not toward the other target's push: a position error
+    miss = np.asarray(other[1].position) - expert[1].position
+    away = moved(expert[1], offset=-miss)
+    got = judged([expert[0], away], distractors)
+    assert got["category"] == "position" and got["position_error"] == pytest.approx(np.linalg.norm(miss))
+    assert judged(expert, distractors)["category"] == "out_of_keyposes"
+
+
 def test_episode_ending_right_after_a_match_is_out_of_keyposes(episode):
     expert, _ = episode("pick_and_lift")
     got = category("pick_and_lift", episode, expert[:2])

@@ -14,8 +14,11 @@ Rules (metres, radians):
 - The *decisive* keypose is the first one issued after the last move of ``k`` that is not a repeat of
   ``E[k - 1]`` (if every such keypose repeats it, the first of them); it is judged against ``E[k]``,
   in this order: ``invalid_keypose`` (not a finite position / unit quaternion); ``wrong_object`` (more
-  than ``position_tol`` off, ``E[k]`` lies within :data:`OBJECT_RADIUS` of an object and the predicted
-  position lies within it of a different nearest object); ``position`` (more than ``position_tol``
+  than ``position_tol`` off, and either ``E[k]`` lies within :data:`OBJECT_RADIUS` of an object and the
+  predicted position lies within it of a different nearest object, or the predicted position is nearer
+  keypose ``k`` of a *distractor expert* than ``E[k]``: the expert's keyposes had a distractor been the
+  named object, :meth:`act3d.sim.tasks.base.Task.distractor_experts`, e.g. slide_block_to_target's point
+  behind the block, opposite the target, which lies at no object); ``position`` (more than ``position_tol``
   off); ``rotation``; ``gripper_timing`` (open/closed differs); otherwise the keypose matched and its
   execution failed: the executor's reason (``ik_failed``, ``goal_in_collision``, ``no_path``,
   ``tracking_error``). A deviating keypose is categorised by its deviation even when the planner then
@@ -113,7 +116,9 @@ RULES: dict[str, TaskRules] = {
 #: One line per category, for reports.
 DEFINITIONS = {
     "wrong_object": "the decisive keypose went to a different object than the expert's keypose (the nearest "
-                    f"object of interest within {100 * OBJECT_RADIUS:.0f} cm of each position differs)",
+                    f"object of interest within {100 * OBJECT_RADIUS:.0f} cm of each position differs), or nearer the "
+                    "keypose the expert would have issued had a distractor been the named object (e.g. "
+                    "slide_block_to_target's point behind the block, opposite the other target)",
     "position": "the decisive keypose's position was off the expert's by more than the task's tolerance ("
                 + ", ".join(f"{t} {100 * r.position_tol:.1f} cm" for t, r in RULES.items()) + ")",
     "rotation": f"position within tolerance, rotation off by more than {np.rad2deg(ROTATION_TOL):.0f} degrees "
@@ -192,14 +197,24 @@ def _matches(rules: TaskRules, predicted: Keypose, expected: Keypose) -> bool:
     return pos <= rules.position_tol and rot <= rules.rotation_tol and grip
 
 
+def _nearer_a_distractor(kp: Keypose, expected: Keypose, distractor_experts: Sequence[Sequence[Keypose]],
+                         k: int) -> bool:
+    """Whether ``kp``'s position is nearer keypose ``k`` of some distractor expert than ``expected``'s."""
+    p = np.asarray(kp.position, float)
+    own = float(np.linalg.norm(p - np.asarray(expected.position, float)))
+    return any(k < len(alt) and float(np.linalg.norm(p - np.asarray(alt[k].position, float))) < own
+               for alt in distractor_experts)
+
+
 def categorise(
     task: str, expert: Sequence[Keypose], objects: dict[str, np.ndarray], keyposes: Sequence[Keypose],
-    reasons: Sequence[str | None],
+    reasons: Sequence[str | None], distractor_experts: Sequence[Sequence[Keypose]] = (),
 ) -> dict:
     """The category of a failed episode (rules in the module docstring).
 
     expert: the expert's keyposes for the episode. objects: :func:`object_points` at reset.
     keyposes: the executed policy keyposes, in order; reasons: each one's execution failure (None = ok).
+    distractor_experts: the task's :meth:`~act3d.sim.tasks.base.Task.distractor_experts` at reset.
     Returns ``{"category", "keypose" (index into keyposes, or None), "expert_keypose" (k),
     "position_error" (m), "rotation_error" (degrees)}``; errors are None where not measured.
     """
@@ -232,7 +247,9 @@ def categorise(
     if pos > rules.position_tol:
         target = nearest_object(objects, np.asarray(e.position, float))
         went = nearest_object(objects, np.asarray(kp.position, float))
-        out["category"] = "wrong_object" if target is not None and went is not None and went != target else "position"
+        other_object = target is not None and went is not None and went != target
+        out["category"] = "wrong_object" if other_object or _nearer_a_distractor(kp, e, distractor_experts, k) \
+            else "position"
     elif rot > rules.rotation_tol:
         out["category"] = "rotation"
     elif not grip:

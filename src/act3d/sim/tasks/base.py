@@ -193,6 +193,13 @@ class Task:
         """The scripted keyposes solving the episode, from privileged state (called after reset)."""
         raise NotImplementedError
 
+    def distractor_experts(self, scene: Scene) -> list[list[Keypose]]:
+        """The expert's keyposes had each distractor been the named object, one list per distractor (called
+        after reset; for :mod:`act3d.sim.failures`). Empty by default: a task implements it where the
+        keypose that depends on the choice lies at no object (so a wrong choice cannot be told by the
+        nearest object), e.g. the point behind a block, opposite the named target."""
+        return []
+
     def success(self, scene: Scene) -> bool:
         raise NotImplementedError
 

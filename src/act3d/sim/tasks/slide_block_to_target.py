@@ -53,9 +53,18 @@ class SlideBlockToTarget(ColourTask):
         return self.variation_args(variation)
 
     def expert(self, scene):
+        return self._push(scene, "target0")
+
+    def distractor_experts(self, scene):
+        """The push toward each other target: the point behind the block lies opposite the target."""
+        return [self._push(scene, f"target{i}") for i in range(1, self.n_targets)]
+
+    def _push(self, scene, target_body: str):
+        """Keyposes pushing the block onto ``target_body``: home, above the point behind the block, that
+        point, the push's end."""
         home, home_quat = scene.ee_pose()
         block = scene.body_pose("block")[0]
-        target = scene.body_pose("target0")[0]
+        target = scene.body_pose(target_body)[0]
         d = (target - block)[:2]
         d /= np.linalg.norm(d)
         yaw = float(np.arctan2(d[1], d[0]))
