@@ -86,6 +86,8 @@ def test_overrides_and_round_trip(tmp_path):
     ("data.task_weights=[2]", "data.task_weights"),
     ("model.token_colour=yes", "model.token_colour"),
     ("data.feature_cache=true", "data.feature_cache"),  # with augmentation on: rejected
+    ("model.token_colour_cells=3", "token_colour_cells=3"),
+    ("model.token_colour_cells=2", "needs token_colour=true"),  # paper-single-task has no token colour
     ("optim.lr.x=1", "optim.lr"),
 ])
 def test_bad_values_are_rejected_naming_the_field(override, field):

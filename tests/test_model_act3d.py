@@ -75,21 +75,22 @@ def test_translating_the_scene_translates_the_prediction(minilm_model):
     assert torch.allclose(out.quat, out_t.quat, atol=1e-4)
 
 
-def test_token_colour_is_translation_invariant_too():
+@pytest.mark.parametrize("cells", [1, 2])
+def test_token_colour_is_translation_invariant_too(cells):
     torch.manual_seed(0)
-    model = Act3D(small_config(token_colour=True))
+    model = Act3D(small_config(token_colour=True, token_colour_cells=cells))
     inputs, t = random_inputs(), torch.tensor([-0.17, 0.26, 0.09])
     out, out_t = run(model, inputs), run(model_with_bounds(model, t), translated(inputs, t))
     assert torch.allclose(out.stages[0].scores, out_t.stages[0].scores, atol=1e-3, rtol=1e-3)
     assert torch.allclose(out.position + t, out_t.position, atol=1e-5)
 
 
-@pytest.mark.parametrize("token_colour", [False, True])
-def test_token_colour_reaches_the_model_past_cached_backbone_features(token_colour):
+@pytest.mark.parametrize("token_colour,cells", [(False, 1), (True, 1), (True, 2)])
+def test_token_colour_reaches_the_model_past_cached_backbone_features(token_colour, cells):
     """Given precomputed (cached) backbone maps, the pixel colours still matter with token_colour, and
     only then."""
     torch.manual_seed(0)
-    model = Act3D(small_config(token_colour=token_colour)).eval()
+    model = Act3D(small_config(token_colour=token_colour, token_colour_cells=cells)).eval()
     inputs = random_inputs()
     with torch.no_grad():
         cached = model.backbone(inputs.rgb.flatten(0, 1))

@@ -181,8 +181,8 @@ class Act3D(nn.Module):
         if self.text_encoder is not None:
             self.language_proj = nn.Linear(self.text_encoder.dim, C)
             self.language_attention = CrossAttentionStack(C, config.num_heads, config.num_language_layers)
-        # token_colour: each visual token also gets an embedding of its lifted pixels' mean RGB
-        self.colour_embed = _mlp(3, C, C) if config.token_colour else None
+        # token_colour: each visual token also gets an embedding of its lifted pixels' mean RGB (per sub-cell)
+        self.colour_embed = _mlp(3 * config.token_colour_cells**2, C, C) if config.token_colour else None
         self.proprio_embed = _mlp(5, C, C)  # quaternion (4) + gripper open (1); position via encoding
         self.ghost_embed = nn.Parameter(torch.randn(1, 1, C) * 0.02)
         self.query_embed = nn.Parameter(torch.randn(1, 1, C) * 0.02)
@@ -238,7 +238,7 @@ class Act3D(nn.Module):
 
     def _nearest_fine_tokens(self, fine: FineFeatures, fine_pos, fine_valid, fine_rgb, anchor, n_cam, K, language):
         """The K fine tokens nearest ``anchor`` (B, 3): features (B, K, C), positions (B, K, 3), mask.
-        fine_rgb (B, N, 3) mean token colours, or None without ``token_colour``."""
+        fine_rgb (B, N, 3 * token_colour_cells^2) token colours, or None without ``token_colour``."""
         B = anchor.shape[0]
         dist = (fine_pos - anchor[:, None]).norm(dim=-1).masked_fill(~fine_valid, float("inf"))
         K = min(K, dist.shape[1])
@@ -249,7 +249,8 @@ class Act3D(nn.Module):
         positions = torch.gather(fine_pos, 1, idx[..., None].expand(-1, -1, 3))
         mask = torch.gather(fine_valid, 1, idx)
         if fine_rgb is not None:
-            feats = feats + self.colour_embed(torch.gather(fine_rgb, 1, idx[..., None].expand(-1, -1, 3)))
+            colours = torch.gather(fine_rgb, 1, idx[..., None].expand(-1, -1, fine_rgb.shape[-1]))
+            feats = feats + self.colour_embed(colours)
         return self._condition_on_language(feats, language), positions, mask
 
     def backbone_maps(self, rgb: torch.Tensor) -> list[torch.Tensor]:
@@ -299,8 +300,9 @@ class Act3D(nn.Module):
             if cfg.scene_crop_margin is not None:
                 valid = crop_to_box(xyz, valid, lower, upper, cfg.scene_crop_margin)
             rgb = inputs.rgb.flatten(0, 1).float() if self.colour_embed is not None else None
-            coarse_pos, coarse_valid, coarse_rgb = lift_tokens(xyz, valid, COARSE_STRIDE, rgb)
-            fine_pos, fine_valid, fine_rgb = lift_tokens(xyz, valid, FINE_STRIDE, rgb)
+            cells = cfg.token_colour_cells
+            coarse_pos, coarse_valid, coarse_rgb = lift_tokens(xyz, valid, COARSE_STRIDE, rgb, cells)
+            fine_pos, fine_valid, fine_rgb = lift_tokens(xyz, valid, FINE_STRIDE, rgb, cells)
         C = cfg.embedding_dim
         coarse_tokens = _per_sample_tokens(coarse_map, B)
         coarse_pos = _per_sample_tokens(coarse_pos, B)

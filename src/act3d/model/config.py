@@ -77,6 +77,10 @@ class Act3DConfig(typed_config.TypedConfig):
     # add a learned embedding of each visual token's mean pixel colour (RGB of the pixels it lifts) to its
     # features: a direct colour cue for small objects when the backbone is not aligned with language
     token_colour: bool = False
+    # that colour as the mean of each of k x k sub-cells of the token's pixels (k = 2: 4 x 4 pixel cells of
+    # a coarse token, the 4 pixels of a fine one) instead of one mean: a small object covering a quarter of
+    # a coarse token keeps its colour; 1 or 2 (it must divide the fine tokens' 2-pixel stride)
+    token_colour_cells: int = 1
     # --- losses ---
     # metres: soft target softmax(-distance / temperature); one value for every stage, or one per stage
     # (a smaller last-stage value asks for a sharper peak where millimetres matter)
@@ -138,6 +142,11 @@ class Act3DConfig(typed_config.TypedConfig):
             raise ConfigError(
                 f"workspace_lower={self.workspace_lower} must be below workspace_upper={self.workspace_upper}"
             )
+        if self.token_colour_cells not in (1, 2):
+            raise ConfigError(f"token_colour_cells={self.token_colour_cells}: must be 1 or 2 (it divides the "
+                              "fine tokens' 2-pixel stride)")
+        if self.token_colour_cells > 1 and not self.token_colour:
+            raise ConfigError(f"token_colour_cells={self.token_colour_cells}: needs token_colour=true")
         if self.scene_crop_margin is not None and not self.scene_crop_margin >= 0:
             raise ConfigError(f"scene_crop_margin={self.scene_crop_margin}: must be >= 0 metres or None")
         temperatures = self.stage_temperatures()
