@@ -306,24 +306,35 @@ def _empty_hf_cache(monkeypatch, tmp_path) -> None:
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
 
 
-def test_clip_weights_missing_offline_fails_fast_with_alternatives(monkeypatch, tmp_path):
-    import time
+def _count_connections(monkeypatch) -> list:
+    """Every socket connect attempt from now on, recorded (address) and then carried out."""
+    import socket
 
+    attempts = []
+    connect = socket.socket.connect
+
+    def counted(sock, address):
+        attempts.append(address)
+        return connect(sock, address)
+
+    monkeypatch.setattr(socket.socket, "connect", counted)
+    return attempts
+
+
+def test_clip_weights_missing_offline_fails_fast_with_alternatives(monkeypatch, tmp_path):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     _empty_hf_cache(monkeypatch, tmp_path)
-    start = time.time()
+    attempts = _count_connections(monkeypatch)
     with pytest.raises(FileNotFoundError, match="efficientnet_lite0") as err:
         Act3D(small_config(backbone="clip_rn50"))
     assert "backbone_weights" in str(err.value)
-    assert time.time() - start < 10
+    assert attempts == []  # offline: the network is never tried
     with pytest.raises(FileNotFoundError, match="backbone_weights"):
         Act3D(small_config(backbone="clip_rn50", backbone_weights=str(tmp_path / "nope.bin")))
 
 
 def test_clip_weights_missing_with_the_hub_unreachable_fails_fast(monkeypatch, tmp_path):
     """No HF_HUB_OFFLINE, but the hub cannot be reached (here: a closed local port): no minute of retries."""
-    import time
-
     from act3d.model.backbones import PROXY_VARIABLES
 
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
@@ -331,11 +342,11 @@ def test_clip_weights_missing_with_the_hub_unreachable_fails_fast(monkeypatch, t
         monkeypatch.delenv(proxy, raising=False)
     monkeypatch.setenv("HF_ENDPOINT", "http://127.0.0.1:9")
     _empty_hf_cache(monkeypatch, tmp_path)
-    start = time.time()
+    attempts = _count_connections(monkeypatch)
     with pytest.raises(FileNotFoundError, match="not reachable") as err:
         Act3D(small_config(backbone="clip_rn50"))
     assert "backbone_weights" in str(err.value) and "efficientnet_lite0" in str(err.value)
-    assert time.time() - start < 10
+    assert attempts == [("127.0.0.1", 9)]  # one probe, no retries
 
 
 def test_clip_backbone_and_text_share_one_model():

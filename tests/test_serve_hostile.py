@@ -12,7 +12,6 @@ import subprocess
 import sys
 import textwrap
 import threading
-import time
 from dataclasses import replace
 
 import msgpack
@@ -513,6 +512,7 @@ def test_concurrent_encodes_share_the_cache_safely():
     for t in threads:
         t.join(timeout=30)
     assert len(enc._cache) == 20 and enc._cache_bytes == sum(f.nbytes for f in enc._cache.values())
-    start = time.perf_counter()
-    enc.encode(texts)
-    assert enc.encoded <= 80 and time.perf_counter() - start < 1.0
+    assert enc.encoded <= 80
+    encoded = enc.encoded
+    enc.encode(texts)  # every text is cached now: nothing is encoded again
+    assert enc.encoded == encoded
