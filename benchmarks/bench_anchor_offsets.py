@@ -24,7 +24,7 @@ from act3d.data.dataset import KeyposeDataset
 from act3d.policy import Act3DPolicy
 from act3d.train.checkpoint import resolve_pretrained_model
 from act3d.train.data import batch_to_model
-from act3d.train.sampling import make_loader
+from act3d.train.sampling import in_order_batches, make_loader
 
 
 def _summary(errors: list[float]) -> dict:
@@ -45,7 +45,7 @@ def main() -> None:
     model = policy.model.eval()
     dataset = KeyposeDataset(args.demos, policy.cameras)
     indices = list(range(len(dataset)))
-    chunks = [[(0, i) for i in indices[s:s + args.batch_size]] for s in range(0, len(indices), args.batch_size)]
+    chunks = in_order_batches(indices, args.batch_size)
     batches = [batch_to_model(model, b, torch.device("cpu")) for b in make_loader(dataset, None, chunks, 0)]
 
     report = {"checkpoint": args.checkpoint, "keyposes": len(dataset), "offsets": {}}

@@ -20,7 +20,7 @@ from act3d.data.dataset import KeyposeDataset
 from act3d.policy import Act3DPolicy
 from act3d.train.checkpoint import resolve_pretrained_model
 from act3d.train.data import batch_to_model
-from act3d.train.sampling import make_loader
+from act3d.train.sampling import in_order_batches, make_loader
 
 
 def _norms(tokens: torch.Tensor) -> tuple[float, float]:
@@ -39,7 +39,7 @@ def colour_share(checkpoint: str, demos: list[str], samples: int, batch_size: in
         raise SystemExit(f"{checkpoint}: the model has no token colour embedding (token_colour=false)")
     dataset = KeyposeDataset(demos, policy.cameras)
     indices = list(range(0, len(dataset), max(1, len(dataset) // samples)))[:samples]
-    chunks = [[(0, i) for i in indices[s:s + batch_size]] for s in range(0, len(indices), batch_size)]
+    chunks = in_order_batches(indices, batch_size)
     seen: dict[str, torch.Tensor] = {}
 
     def keep(name):

@@ -103,6 +103,12 @@ def _collate(items: list[dict]) -> dict:
     return batch
 
 
+def in_order_batches(indices: Sequence[int], batch_size: int) -> list[list[tuple[int, int]]]:
+    """``indices`` in order, in batches of ``batch_size`` (the last may be shorter), as :func:`make_loader`'s
+    ``batches`` of (epoch 0, index) pairs: for evaluation, where every item is read once."""
+    return [[(0, i) for i in indices[s:s + batch_size]] for s in range(0, len(indices), batch_size)]
+
+
 def make_loader(dataset, cache, batches, num_workers: int) -> torch.utils.data.DataLoader:
     return torch.utils.data.DataLoader(_EpochItems(dataset, cache), batch_sampler=batches, collate_fn=_collate,
                                        num_workers=num_workers, persistent_workers=False)

@@ -17,7 +17,7 @@ from act3d.train.config import TrainConfig
 from act3d.train.data import TrainData, batch_to_model
 from act3d.train.distributed import DistContext
 from act3d.train.features import BackboneFeatureCache
-from act3d.train.sampling import make_loader
+from act3d.train.sampling import in_order_batches, make_loader
 
 
 @torch.no_grad()
@@ -37,7 +37,7 @@ def evaluate(model: Act3D, dataset: KeyposeDataset, indices: Sequence[int], batc
     was_training = model.training
     model.eval()
     generator = torch.Generator(device=device).manual_seed(seed)
-    chunks = [[(0, i) for i in indices[s:s + batch_size]] for s in range(0, len(indices), batch_size)]
+    chunks = in_order_batches(indices, batch_size)
     totals: dict[str, float] = {}
     groups: dict[str, list[tuple[float, float]]] = {}  # "<task>" and "<task>/keypose<k>" -> (metres, degrees)
     count = 0
