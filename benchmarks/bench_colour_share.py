@@ -1,10 +1,10 @@
 """How large a checkpoint's token colour embedding is next to the FPN features it is added to, printed as JSON.
 
 With ``token_colour`` each coarse token's features (the FPN's stride-8 map, width C) get a learned embedding
-of the token's pixel colours added before the language layers. This script runs the model on the keyposes
-of the given demos and reports, per coarse token, the mean L2 norm of both parts and of their variation over
-the tokens of one image (each minus its mean over the image's tokens: the part that can tell one token from
-another), and the colour / FPN ratios.
+of the token's pixel colours added (after ``token_norm`` where the model has it) before the language layers.
+This script runs the model on the keyposes of the given demos and reports, per coarse token, the mean L2 norm
+of both parts and of their variation over the tokens of one image (each minus its mean over the image's
+tokens: the part that can tell one token from another), and the colour / FPN ratios.
 
     python benchmarks/bench_colour_share.py pretrained/cpu-benchmark OTHER_CHECKPOINT --demos demos.hdf5
 """
@@ -48,16 +48,17 @@ def colour_share(checkpoint: str, demos: list[str], samples: int, batch_size: in
         return hook
 
     model.colour_embed.register_forward_hook(keep("colour"))  # its first call per forward: the coarse tokens
-    model.fpn.register_forward_hook(keep("fpn"))  # (coarse map (images, C, h, w), fine maps)
+    # the features the colour is added to: the FPN's coarse tokens (after token_norm where the model has it)
+    model.token_norm.register_forward_hook(keep("fpn"))  # first call per forward: coarse tokens (B, N, C)
     sums = torch.zeros(4)
     with torch.no_grad():
         for batch in make_loader(dataset, None, chunks, 0):
             inputs, _, features = batch_to_model(model, batch, torch.device("cpu"))
             seen.clear()
             model(inputs, generator=torch.Generator().manual_seed(0), backbone_features=features)
-            images = seen["fpn"].shape[0]
+            images = inputs.rgb.shape[0] * inputs.rgb.shape[1]
             colour = seen["colour"].reshape(images, -1, seen["colour"].shape[-1])
-            fpn = seen["fpn"].flatten(2).transpose(1, 2)
+            fpn = seen["fpn"].reshape(images, -1, seen["fpn"].shape[-1])
             sums += torch.tensor([*_norms(colour), *_norms(fpn)]) * len(inputs.rgb)
     colour_norm, colour_spread, fpn_norm, fpn_spread = (sums / len(indices)).tolist()
     return {"checkpoint": checkpoint, "keyposes": len(indices),

@@ -75,10 +75,10 @@ def test_translating_the_scene_translates_the_prediction(minilm_model):
     assert torch.allclose(out.quat, out_t.quat, atol=1e-4)
 
 
-@pytest.mark.parametrize("cells", [1, 2])
-def test_token_colour_is_translation_invariant_too(cells):
+@pytest.mark.parametrize("cells,token_norm", [(1, False), (2, False), (1, True)])
+def test_token_colour_is_translation_invariant_too(cells, token_norm):
     torch.manual_seed(0)
-    model = Act3D(small_config(token_colour=True, token_colour_cells=cells))
+    model = Act3D(small_config(token_colour=True, token_colour_cells=cells, token_norm=token_norm))
     inputs, t = random_inputs(), torch.tensor([-0.17, 0.26, 0.09])
     out, out_t = run(model, inputs), run(model_with_bounds(model, t), translated(inputs, t))
     assert torch.allclose(out.stages[0].scores, out_t.stages[0].scores, atol=1e-3, rtol=1e-3)
@@ -99,6 +99,42 @@ def test_token_colour_reaches_the_model_past_cached_backbone_features(token_colo
     a = run(model, inputs, backbone_features=cached).stages[0].scores
     b = run(model, recoloured, backbone_features=cached).stages[0].scores
     assert torch.equal(a, b) != token_colour
+
+
+@pytest.mark.parametrize("token_norm", [False, True])
+def test_token_norm_makes_the_prediction_independent_of_the_fpn_output_scale(token_norm):
+    """With token_norm the visual tokens are layer-normalised FPN features, so scaling the FPN's two output
+    convs (weights and biases) by 7 changes nothing; without it the scores change."""
+    torch.manual_seed(0)
+    model = Act3D(small_config(token_colour=True, token_norm=token_norm))
+    with torch.no_grad():
+        for conv in (model.fpn.coarse_block, model.fpn.fine_block):
+            conv.bias.uniform_(-0.5, 0.5)  # biases start at 0: give the scaling something to reach
+    scaled = Act3D(small_config(token_colour=True, token_norm=token_norm))
+    scaled.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        for conv in (scaled.fpn.coarse_block, scaled.fpn.fine_block):
+            conv.weight.mul_(7.0)
+            conv.bias.mul_(7.0)
+    inputs = random_inputs()
+    out, out_scaled = run(model, inputs), run(scaled, inputs)
+    same = [torch.allclose(a.scores, b.scores, atol=1e-4, rtol=1e-4)
+            for a, b in zip(out.stages, out_scaled.stages, strict=True)]
+    assert all(same) == token_norm and any(same) == token_norm, same
+    if token_norm:
+        assert torch.allclose(out.position, out_scaled.position, atol=1e-6)
+
+
+def test_token_norm_normalises_each_token_over_its_channels():
+    torch.manual_seed(0)
+    model = Act3D(small_config(token_norm=True)).eval()
+    seen = []
+    model.token_norm.register_forward_hook(lambda module, args, out: seen.append(out))
+    run(model, random_inputs())
+    coarse, fine = seen[0], seen[1]  # coarse tokens (B, N, C), then the fine tokens near stage 1's anchor
+    for tokens in (coarse, fine):
+        assert torch.allclose(tokens.mean(-1), torch.zeros(()), atol=1e-5)
+        assert torch.allclose(tokens.var(-1, unbiased=False), torch.ones(()), atol=1e-3)
 
 
 def test_points_outside_the_cropped_workspace_are_ignored():

@@ -183,6 +183,7 @@ class Act3D(nn.Module):
             self.language_attention = CrossAttentionStack(C, config.num_heads, config.num_language_layers)
         # token_colour: each visual token also gets an embedding of its lifted pixels' mean RGB (per sub-cell)
         self.colour_embed = _mlp(3 * config.token_colour_cells**2, C, C) if config.token_colour else None
+        self.token_norm = nn.LayerNorm(C) if config.token_norm else nn.Identity()
         self.proprio_embed = _mlp(5, C, C)  # quaternion (4) + gripper open (1); position via encoding
         self.ghost_embed = nn.Parameter(torch.randn(1, 1, C) * 0.02)
         self.query_embed = nn.Parameter(torch.randn(1, 1, C) * 0.02)
@@ -245,7 +246,7 @@ class Act3D(nn.Module):
         idx = dist.topk(K, dim=1, largest=False).indices  # (B, K) over n_cam * Hf * Wf
         hw = fine.shape[2] * fine.shape[3]
         image = torch.arange(B, device=idx.device)[:, None] * n_cam + idx // hw
-        feats = fine.gather(image, idx % hw)
+        feats = self.token_norm(fine.gather(image, idx % hw))
         positions = torch.gather(fine_pos, 1, idx[..., None].expand(-1, -1, 3))
         mask = torch.gather(fine_valid, 1, idx)
         if fine_rgb is not None:
@@ -304,7 +305,7 @@ class Act3D(nn.Module):
             coarse_pos, coarse_valid, coarse_rgb = lift_tokens(xyz, valid, COARSE_STRIDE, rgb, cells)
             fine_pos, fine_valid, fine_rgb = lift_tokens(xyz, valid, FINE_STRIDE, rgb, cells)
         C = cfg.embedding_dim
-        coarse_tokens = _per_sample_tokens(coarse_map, B)
+        coarse_tokens = self.token_norm(_per_sample_tokens(coarse_map, B))
         coarse_pos = _per_sample_tokens(coarse_pos, B)
         coarse_valid = coarse_valid.reshape(B, -1)
         fine_pos = _per_sample_tokens(fine_pos, B)

@@ -81,6 +81,12 @@ class Act3DConfig(typed_config.TypedConfig):
     # a coarse token, the 4 pixels of a fine one) instead of one mean: a small object covering a quarter of
     # a coarse token keeps its colour; 1 or 2 (it must divide the fine tokens' 2-pixel stride)
     token_colour_cells: int = 1
+    # layer-normalise each visual token's FPN features (per token, over channels) before the colour embedding
+    # and the language conditioning add to them (not in the paper): the raw FPN output is about 70x the colour
+    # embedding's norm (benchmarks/bench_colour_share.py: 225 vs 3.2 per coarse token in the 71% checkpoint),
+    # and each post-norm attention layer adds its update to that sum, so the cues that decide which object is
+    # meant are a percent of a token
+    token_norm: bool = False
     # --- losses ---
     # metres: soft target softmax(-distance / temperature); one value for every stage, or one per stage
     # (a smaller last-stage value asks for a sharper peak where millimetres matter)
