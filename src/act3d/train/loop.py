@@ -44,6 +44,7 @@ from tqdm import tqdm
 
 from act3d.model import Act3D, act3d_loss
 from act3d.model.precision import use_bf16
+from act3d.train.budget import MARGIN, StepBudget
 from act3d.train.checkpoint import (
     checkpoints_dir,
     latest_checkpoint,
@@ -136,6 +137,17 @@ def _check_schedule(saved: TrainConfig, config: TrainConfig, step: int) -> None:
             f"values to continue the same run, or add --extend to restart the cosine at step {step}")
 
 
+def keep_decided_steps(config: TrainConfig) -> None:
+    """Resuming a run with ``optim.minutes`` after its budget decided ``optim.steps`` (at the end of the
+    warm-up, :mod:`act3d.train.budget`): take the checkpoint's decided count in place of the configured cap."""
+    ckpt = latest_checkpoint(config.output_dir)
+    if config.optim.minutes is None or ckpt is None or read_step(ckpt) < config.optim.warmup_steps:
+        return
+    saved = TrainConfig.from_dict(read_train_config(ckpt)).optim
+    if saved.minutes == config.optim.minutes and saved.steps <= config.optim.steps:
+        config.optim.steps = saved.steps
+
+
 def check_resume(config: TrainConfig, resume: bool, world_size: int) -> Path | None:
     """The checkpoint to resume from (None for a fresh run), after checking that ``config`` may resume
     it with ``world_size`` processes; raises :class:`ConfigError` naming what differs."""
@@ -173,12 +185,15 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
 
     Raises :class:`ConfigError` naming the field before any work when the config or data are wrong.
     """
+    started = time.perf_counter()
     config = copy.deepcopy(config)
     data = prepare_data(config)
+    if resume:
+        keep_decided_steps(config)
     ckpt = check_resume(config, resume, int(os.environ.get("WORLD_SIZE", "1")))
     d = setup_distributed(config)
     try:
-        return _run(config, data, ckpt, d)
+        return _run(config, data, ckpt, d, started)
     finally:
         if d.owns_group:
             dist.destroy_process_group()
@@ -220,7 +235,7 @@ def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: D
     return Training(model, ddp, optimizer, start, use_bf16(config.optim.bf16, d.device), caches, loader)
 
 
-def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext) -> TrainResult:
+def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext, started: float) -> TrainResult:
     out = Path(config.output_dir)
     if d.main and ckpt is not None:
         remove_stale_temporaries(checkpoints_dir(out))
@@ -228,6 +243,9 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
     model, optimizer, start, bf16, caches = t.model, t.optimizer, t.start, t.bf16, t.caches
     total, log_every = config.optim.steps, config.log.every
     generator = torch.Generator(device=d.device)
+    budget = None
+    if config.optim.minutes is not None and start <= config.optim.warmup_steps:
+        budget = StepBudget(config.optim.minutes, started, start, config.optim.warmup_steps)
 
     writer = None
     if d.main:
@@ -250,7 +268,9 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
     count, seen, tick = 0, 0, time.perf_counter()
     bar = tqdm(total=total, initial=start, unit="step", desc="train", disable=None if d.main else True)
     model.train()
-    for step, batch in zip(range(start, total), t.loader, strict=True):
+    for step, batch in zip(range(start, config.optim.steps), t.loader, strict=True):
+        if step == total:  # a budget decided fewer steps than the loader holds
+            break
         lr = learning_rate(step, config)
         terms, output, targets = train_step(model, t.ddp, optimizer, batch, step, config, generator, d, bf16)
         loss = float(terms["total"])
@@ -274,7 +294,15 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
                     print(f"step {done}/{total}: loss {means['loss/total']:.4f}, {rate:.1f} samples/s, lr {lr:.2e}",
                           flush=True)
             sums, count, seen, tick = {}, 0, 0, time.perf_counter()
-        if data.val is not None and (done % config.log.val_every == 0 or done == total):
+        validated = False
+        if budget is not None:
+            budget.after_step(done)
+            if done == budget.decide_at:
+                total = _decide_steps(budget, model, data, caches[1], config, d, bf16, writer, done, result)
+                bar.total = total
+                bar.refresh()
+                validated = data.val is not None
+        if not validated and data.val is not None and (done % config.log.val_every == 0 or done == total):
             result.val_metrics = validate_and_log(model, data, caches[1], config, d, bf16, writer, done)
         if done % config.checkpoint.every == 0 or done == total:
             check_replicas(model, d)
@@ -292,6 +320,24 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
     if start >= total:
         result.checkpoint = latest_checkpoint(out)
     return result
+
+
+def _decide_steps(budget: StepBudget, model: Act3D, data: TrainData, val_cache, config: TrainConfig,
+                  d: DistContext, bf16: bool, writer, done: int, result: TrainResult) -> int:
+    """At the end of the warm-up: validate once (timed), decide the step count that fits ``optim.minutes``
+    and set it as ``config.optim.steps`` (so the checkpoints save it); returns it."""
+    tick = time.perf_counter()
+    if data.val is not None:
+        result.val_metrics = validate_and_log(model, data, val_cache, config, d, bf16, writer, done)
+    val_s = time.perf_counter() - tick
+    cap = config.optim.steps
+    total, timings = budget.decide(done, val_s, cap, config.log.val_every, data.val is not None, d.device, d.world)
+    config.optim.steps = total
+    if d.main:
+        tqdm.write(f"act3d train: budget optim.minutes={config.optim.minutes:g}: {timings['elapsed_s']:.0f} s spent "
+                   f"by step {done}, {timings['step_s']:.3f} s per step, {timings['val_s']:.0f} s per validation "
+                   f"-> optim.steps={total} (configured at most {cap}; {MARGIN:.0%} of the budget kept as margin)")
+    return total
 
 
 def train_step(model: Act3D, ddp: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict, step: int,

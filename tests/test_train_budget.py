@@ -1,0 +1,92 @@
+"""optim.minutes: a run times its warm-up and fits its step count to a wall-clock budget."""
+
+import shutil
+
+import pytest
+from fixtures_train import tiny_config, write_demos
+
+from act3d.train.budget import steps_within_budget, validations_between
+from act3d.train.checkpoint import list_checkpoints, read_train_config
+from act3d.train.config import ConfigError, TrainConfig
+from act3d.train.loop import train
+
+
+def test_validations_between_counts_the_multiples_and_the_end():
+    assert validations_between(10, 60, 20, True) == 3  # 20, 40, 60
+    assert validations_between(10, 65, 20, True) == 4  # 20, 40, 60 and the end
+    assert validations_between(20, 39, 20, True) == 1  # the end only
+    assert validations_between(10, 60, 20, False) == 0
+    assert validations_between(60, 60, 20, True) == 0
+
+
+@pytest.mark.parametrize("remaining,step_s,val_s,val_every", [(100.0, 1.0, 10.0, 20), (1000.0, 0.37, 41.0, 100),
+                                                              (55.0, 2.0, 0.0, 7)])
+def test_the_decided_step_count_is_the_largest_that_fits(remaining, step_s, val_s, val_every):
+    done, cap = 10, 100_000
+
+    def cost(total):
+        return (total - done) * step_s + validations_between(done, total, val_every, True) * val_s
+
+    total = steps_within_budget(remaining, step_s, val_s, done, cap, val_every, True)
+    assert cost(total) <= remaining < cost(total + 1)  # the cost never falls with more steps
+
+
+def test_the_budget_never_goes_past_the_cap_and_a_spent_one_stops_at_the_next_step():
+    assert steps_within_budget(1e9, 0.5, 3.0, 10, 500, 100, True) == 500
+    assert steps_within_budget(-20.0, 0.5, 3.0, 10, 500, 100, True) == 11
+    with pytest.raises(ValueError, match="step_s"):
+        steps_within_budget(10.0, 0.0, 3.0, 10, 500, 100, True)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    return write_demos(tmp_path_factory.mktemp("budget") / "demos.hdf5", n=4)
+
+
+BUDGETED = ("optim.steps=40", "optim.warmup_steps=4", "optim.schedule=cosine", "checkpoint.every=2")
+
+
+def test_a_spent_budget_stops_after_the_warm_up_and_saves_the_decided_count(tmp_path, demos, capsys):
+    out = tmp_path / "run"
+    config = tiny_config(demos, out, *BUDGETED, "optim.minutes=0.0001")  # 6 ms: spent before the first step
+    result = train(config)
+    assert result.step == 5 and len(result.losses) == 5
+    assert TrainConfig.from_dict(read_train_config(result.checkpoint)).optim.steps == 5
+    assert "-> optim.steps=5 (configured at most 40" in capsys.readouterr().out
+    assert config.optim.steps == 40  # the caller's config is not changed
+    # interrupted after the decision (checkpoint 4 is before it: its config still says 40; remove 5),
+    # then resumed with the original config: the decided count holds
+    for later in list_checkpoints(out):
+        if int(later.name) > 4:
+            shutil.rmtree(later)
+    (out / "checkpoints" / "last").unlink()
+    again = train(config, resume=True)
+    assert again.step == 5 and again.losses == result.losses[4:]
+
+
+def test_an_ample_budget_runs_the_configured_steps(tmp_path, demos):
+    result = train(tiny_config(demos, tmp_path / "run", *BUDGETED, "optim.steps=8", "optim.minutes=600"))
+    assert result.step == 8
+    assert TrainConfig.from_dict(read_train_config(result.checkpoint)).optim.steps == 8
+
+
+@pytest.mark.parametrize("overrides,match", [
+    (("optim.minutes=0",), r"optim\.minutes=0"),
+    (("optim.minutes=-5",), r"optim\.minutes=-5"),
+    (("optim.minutes=10", "optim.warmup_steps=0"), r"optim\.minutes: needs 2 <= optim\.warmup_steps"),
+    (("optim.minutes=10", "optim.warmup_steps=40", "optim.steps=40"), r"warmup_steps=40, steps=40"),
+])
+def test_bad_budgets_are_refused_naming_the_field(tmp_path, demos, overrides, match):
+    with pytest.raises(ConfigError, match=match):
+        tiny_config(demos, tmp_path / "run", *overrides).validate()
+
+
+def test_two_processes_agree_on_the_decided_count(tmp_path, demos, capsys):
+    """Each rank times itself; the slowest rank's timings decide for both, so both stop at the same step
+    (a disagreement would hang or fail DDP's collective calls)."""
+    from act3d.train.local_processes import train_in_processes
+
+    config = tiny_config(demos, tmp_path / "run", *BUDGETED, "optim.minutes=0.0001")
+    result = train_in_processes(config, 2)
+    assert result.step == 5
+    assert TrainConfig.from_dict(read_train_config(result.checkpoint)).optim.steps == 5
