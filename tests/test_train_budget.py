@@ -8,7 +8,7 @@ from fixtures_train import tiny_config, write_demos
 from act3d.train.budget import steps_within_budget, validations_between
 from act3d.train.checkpoint import list_checkpoints, read_train_config
 from act3d.train.config import ConfigError, TrainConfig
-from act3d.train.loop import train
+from act3d.train.loop import extend_run, keep_decided_steps, resume_config, train
 
 
 def test_validations_between_counts_the_multiples_and_the_end():
@@ -60,8 +60,14 @@ def test_a_spent_budget_stops_after_the_warm_up_and_saves_the_decided_count(tmp_
         if int(later.name) > 4:
             shutil.rmtree(later)
     (out / "checkpoints" / "last").unlink()
-    again = train(config, resume=True)
+    with pytest.raises(ConfigError, match=r"optim\.steps=40: the checkpoint's run has optim\.steps=5"):
+        train(config, resume=True)  # the cap is not the run's step count ...
+    again = train(keep_decided_steps(config), resume=True)  # ... the decided one is (what act3d benchmark does)
     assert again.step == 5 and again.losses == result.losses[4:]
+    assert keep_decided_steps(config) is not config and config.optim.steps == 40
+    # the decided run extends like any other (act3d train --resume --extend)
+    longer = train(extend_run(resume_config(out, ["optim.steps=7"])), resume=True)
+    assert longer.step == 7
 
 
 def test_an_ample_budget_runs_the_configured_steps(tmp_path, demos):

@@ -137,15 +137,20 @@ def _check_schedule(saved: TrainConfig, config: TrainConfig, step: int) -> None:
             f"values to continue the same run, or add --extend to restart the cosine at step {step}")
 
 
-def keep_decided_steps(config: TrainConfig) -> None:
-    """Resuming a run with ``optim.minutes`` after its budget decided ``optim.steps`` (at the end of the
-    warm-up, :mod:`act3d.train.budget`): take the checkpoint's decided count in place of the configured cap."""
+def keep_decided_steps(config: TrainConfig) -> TrainConfig:
+    """For resuming ``output_dir`` with the config that started it (``act3d benchmark`` does): where the run has
+    ``optim.minutes`` and its budget already decided ``optim.steps`` (at the end of the warm-up,
+    :mod:`act3d.train.budget`), a copy of ``config`` with the checkpoint's decided count in place of the
+    configured cap; otherwise ``config``. (``act3d train --resume`` starts from the saved config, which holds it.)"""
     ckpt = latest_checkpoint(config.output_dir)
     if config.optim.minutes is None or ckpt is None or read_step(ckpt) < config.optim.warmup_steps:
-        return
+        return config
     saved = TrainConfig.from_dict(read_train_config(ckpt)).optim
-    if saved.minutes == config.optim.minutes and saved.steps <= config.optim.steps:
-        config.optim.steps = saved.steps
+    if saved.minutes != config.optim.minutes or saved.steps > config.optim.steps:
+        return config
+    config = copy.deepcopy(config)
+    config.optim.steps = saved.steps
+    return config
 
 
 def check_resume(config: TrainConfig, resume: bool, world_size: int) -> Path | None:
@@ -188,8 +193,6 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
     started = time.perf_counter()
     config = copy.deepcopy(config)
     data = prepare_data(config)
-    if resume:
-        keep_decided_steps(config)
     ckpt = check_resume(config, resume, int(os.environ.get("WORLD_SIZE", "1")))
     d = setup_distributed(config)
     try:

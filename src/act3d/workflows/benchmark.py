@@ -125,6 +125,7 @@ def benchmark(
     from act3d.train.checkpoint import latest_checkpoint
     from act3d.train.config import load_train_config
     from act3d.train.local_processes import train_in_processes
+    from act3d.train.loop import keep_decided_steps
     from act3d.workflows.evaluation import evaluate_checkpoint
 
     for name, value in (("--demos", demos), ("--episodes", episodes), ("--runs", runs), ("--workers", workers),
@@ -161,8 +162,11 @@ def benchmark(
     seconds["demos"] = _done(1, start)
 
     resume = latest_checkpoint(train_config.output_dir) is not None
-    start = _phase(2, f"training {config} for {train_config.optim.steps} steps -> {train_config.output_dir}"
-                      f"{' (resuming)' if resume else ''}")
+    if resume:  # a budgeted run (optim.minutes) continues with the step count its budget decided
+        train_config = keep_decided_steps(train_config)
+    o = train_config.optim
+    length = f"{o.steps} steps" if o.minutes is None else f"at most {o.steps} steps within {o.minutes:g} min"
+    start = _phase(2, f"training {config} for {length} -> {train_config.output_dir}{' (resuming)' if resume else ''}")
     result = train_in_processes(train_config, procs, resume=resume)
     seconds["train"] = _done(2, start)
 
