@@ -5,10 +5,11 @@ import shutil
 import pytest
 from fixtures_train import tiny_config, write_demos
 
-from act3d.train.budget import steps_within_budget, validations_between
+from act3d.train.budget import decision_step, steps_within_budget, validations_between
 from act3d.train.checkpoint import list_checkpoints, read_train_config
 from act3d.train.config import ConfigError, TrainConfig
 from act3d.train.loop import extend_run, keep_decided_steps, resume_config, train
+from act3d.train.optim import learning_rate
 
 
 def test_validations_between_counts_the_multiples_and_the_end():
@@ -54,8 +55,8 @@ def test_a_spent_budget_stops_after_the_warm_up_and_saves_the_decided_count(tmp_
     assert TrainConfig.from_dict(read_train_config(result.checkpoint)).optim.steps == 5
     assert "-> optim.steps=5 (configured at most 40" in capsys.readouterr().out
     assert config.optim.steps == 40  # the caller's config is not changed
-    # interrupted after the decision (checkpoint 4 is before it: its config still says 40; remove 5),
-    # then resumed with the original config: the decided count holds
+    # interrupted after the decision (checkpoint 4 is written right after it: remove 5), then resumed with
+    # the original config: the decided count holds
     for later in list_checkpoints(out):
         if int(later.name) > 4:
             shutil.rmtree(later)
@@ -70,17 +71,28 @@ def test_a_spent_budget_stops_after_the_warm_up_and_saves_the_decided_count(tmp_
     assert longer.step == 7
 
 
-def test_an_ample_budget_runs_the_configured_steps(tmp_path, demos):
-    result = train(tiny_config(demos, tmp_path / "run", *BUDGETED, "optim.steps=8", "optim.minutes=600"))
-    assert result.step == 8
-    assert TrainConfig.from_dict(read_train_config(result.checkpoint)).optim.steps == 8
+def test_the_decision_comes_after_the_warm_up_or_a_tenth_of_the_steps():
+    assert decision_step(100, 10_000) == 1000
+    assert decision_step(500, 1000) == 500
+    assert decision_step(4, 41) == 5
+
+
+def test_an_ample_budget_runs_the_configured_steps_and_its_cosine_begins_at_the_decision(tmp_path, demos):
+    overrides = (*BUDGETED, "optim.steps=30", "optim.warmup_steps=1", "optim.minutes=600")
+    result = train(tiny_config(demos, tmp_path / "run", *overrides))
+    assert result.step == 30
+    saved = TrainConfig.from_dict(read_train_config(result.checkpoint))
+    assert saved.optim.steps == 30 and saved.optim.restart_step == 3  # a tenth of 30, after the 1-step warm-up
+    peak = saved.optim.lr
+    assert [learning_rate(s, saved) for s in (1, 2, 3)] == [peak] * 3  # held until the decision
+    assert learning_rate(15, saved) < 0.6 * peak and learning_rate(29, saved) < 0.01 * peak
 
 
 @pytest.mark.parametrize("overrides,match", [
     (("optim.minutes=0",), r"optim\.minutes=0"),
     (("optim.minutes=-5",), r"optim\.minutes=-5"),
-    (("optim.minutes=10", "optim.warmup_steps=0"), r"optim\.minutes: needs 2 <= optim\.warmup_steps"),
-    (("optim.minutes=10", "optim.warmup_steps=40", "optim.steps=40"), r"warmup_steps=40, steps=40"),
+    (("optim.minutes=10", "optim.warmup_steps=0", "optim.steps=10"), r"optim\.minutes: .* at step 1 "),
+    (("optim.minutes=10", "optim.warmup_steps=40", "optim.steps=40"), r"optim\.warmup_steps=40 .*optim\.steps=40"),
 ])
 def test_bad_budgets_are_refused_naming_the_field(tmp_path, demos, overrides, match):
     with pytest.raises(ConfigError, match=match):

@@ -1,23 +1,36 @@
 """A wall-clock training budget (``optim.minutes``): the step count that fits it.
 
-With ``optim.minutes`` set, a run times its own warm-up and sets ``optim.steps`` before the learning rate
-depends on it. At step ``optim.warmup_steps`` (where the cosine begins) it has measured the seconds per
-step over the second half of the warm-up and validates once to time a validation; it then takes the
-largest step count, up to the configured ``optim.steps``, whose remaining steps and validations fit in what
-is left of the budget, less a 3% margin. The clock starts when ``train`` is called, so building the
-feature cache and loading the data count. Every rank uses the slowest rank's timings, so all agree. The
-decided count is saved in the checkpoints' config: a run resumed after the decision keeps it; one resumed
-before it decides again, timing from the resume.
+With ``optim.minutes`` set, a run times itself and then sets ``optim.steps``. It decides at
+:func:`decision_step`, the larger of ``optim.warmup_steps`` and a tenth of the configured ``optim.steps``;
+until then the learning rate stays at ``optim.lr`` after the warm-up, and the cosine runs from there to the
+decided count, so nothing before the decision depends on it. There it has timed the steps of the second half
+of the way (validations in that stretch left out) and validates once to time a validation; it takes the
+largest step count, up to the configured one, whose remaining steps and validations fit in what is left of
+the budget, less a 3% margin. The clock starts when ``train`` is called, so building the feature cache and
+loading the data count. Every rank uses the slowest rank's timings, so all agree. The decided count is saved
+in the checkpoints' config: a run resumed after the decision keeps it; one resumed before it decides again,
+timing from the resume.
+
+Why a tenth and not the warm-up: on the 2-core CPU the 8-task ``cpu-benchmark`` run's first 100 steps ran
+at 15.4 samples/s and its next 1,000 at 12-14.5 (median about 13.3), so a decision at step 100 promised
+8,566 steps in 87 minutes that take about 96.
 """
 
 from __future__ import annotations
 
+import math
 import time
 
 import torch
 import torch.distributed as dist
 
-MARGIN = 0.03  # of the budget, kept for the rate's variation over a run (measured: 13-15 samples/s in one run)
+MARGIN = 0.03  # of the budget, kept for the rate's variation over the rest of a run
+DECISION_FRACTION = 0.1  # of the configured optim.steps: where the run decides
+
+
+def decision_step(warmup_steps: int, steps: int) -> int:
+    """The step after which a budgeted run decides its step count (module docstring)."""
+    return max(warmup_steps, math.ceil(DECISION_FRACTION * steps))
 
 
 def validations_between(done: int, total: int, val_every: int, validating: bool) -> int:
@@ -44,18 +57,23 @@ def steps_within_budget(remaining_s: float, step_s: float, val_s: float, done: i
 
 
 class StepBudget:
-    """Times a run's warm-up and decides its step count (module docstring). ``started``: ``time.perf_counter()``
-    when ``train`` was called; ``start``: the run's first step; ``decide_at``: ``optim.warmup_steps``."""
+    """Times a run and decides its step count (module docstring). ``started``: ``time.perf_counter()`` when
+    ``train`` was called; ``start``: the run's first step; ``decide_at``: :func:`decision_step`."""
 
     def __init__(self, minutes: float, started: float, start: int, decide_at: int):
         self.seconds, self.started, self.decide_at = minutes * 60.0, started, decide_at
         self.timed_from = max(start, decide_at // 2)
         self._mark = (start, time.perf_counter())  # replaced at ``timed_from`` when the loop passes it
+        self._excluded = 0.0  # seconds of validation since the mark
 
     def after_step(self, done: int) -> None:
         """Call after each step with the steps done; starts the step timing at ``timed_from``."""
         if done == self.timed_from:
-            self._mark = (done, time.perf_counter())
+            self._mark, self._excluded = (done, time.perf_counter()), 0.0
+
+    def exclude(self, seconds: float) -> None:
+        """Leave ``seconds`` (a validation inside the timed stretch) out of the step timing."""
+        self._excluded += seconds
 
     def decide(self, done: int, val_s: float, cap: int, val_every: int, validating: bool,
                device: torch.device, world: int) -> tuple[int, dict[str, float]]:
@@ -63,9 +81,8 @@ class StepBudget:
         count, and the timings behind it (seconds; the slowest rank's)."""
         now = time.perf_counter()
         mark_step, mark_time = self._mark
-        steps_timed = done - mark_step
-        timings = torch.tensor([(now - mark_time - val_s) / max(1, steps_timed), val_s, now - self.started],
-                               dtype=torch.float64, device=device)
+        step_s = (now - mark_time - val_s - self._excluded) / max(1, done - mark_step)
+        timings = torch.tensor([step_s, val_s, now - self.started], dtype=torch.float64, device=device)
         if world > 1:
             dist.all_reduce(timings, op=dist.ReduceOp.MAX)
         step_s, val_s, elapsed = timings.tolist()

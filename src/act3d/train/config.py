@@ -87,9 +87,10 @@ class OptimConfig:
     run is extended to more steps (the steps before it ran under the checkpoint's own schedule).
     grad_clip: max global gradient norm (0 = off). bf16: autocast in bfloat16 — "auto" = on for CUDA,
     off on CPU; "on" forces it on either device; "off" = float32.
-    minutes: a wall-clock budget for the whole ``train`` call (feature cache, validations included); at the
-    end of the warm-up the run times itself and sets ``steps`` to what fits, at most the configured
-    ``steps`` (:mod:`act3d.train.budget`). None = exactly ``steps``.
+    minutes: a wall-clock budget for the whole ``train`` call (feature cache, validations included): after the
+    warm-up or a tenth of ``steps`` (the later) the run times itself and sets ``steps`` to what fits, at most
+    the configured ``steps``; the cosine begins there (``restart_step`` is set to it) (:mod:`act3d.train.budget`).
+    None = exactly ``steps``.
     """
 
     __pydantic_config__ = STRICT
@@ -192,10 +193,13 @@ class TrainConfig(typed_config.TypedConfig):
         if o.minutes is not None:
             if not o.minutes > 0:
                 raise ConfigError(f"optim.minutes={o.minutes}: must be > 0 (or null for exactly optim.steps)")
-            if not 2 <= o.warmup_steps < o.steps:
-                raise ConfigError(f"optim.minutes: needs 2 <= optim.warmup_steps < optim.steps (the run times its "
-                                  f"warm-up to decide its step count), got warmup_steps={o.warmup_steps}, "
-                                  f"steps={o.steps}")
+            from act3d.train.budget import decision_step
+
+            decide = decision_step(o.warmup_steps, o.steps)
+            if not 2 <= decide < o.steps:
+                raise ConfigError(f"optim.minutes: the run decides its step count at step {decide} (the larger of "
+                                  f"optim.warmup_steps={o.warmup_steps} and a tenth of optim.steps={o.steps}), "
+                                  "which must be at least 2 and below optim.steps")
         if o.bf16 not in BF16_MODES:
             raise ConfigError(f"optim.bf16={o.bf16!r}: must be one of {BF16_MODES}")
         for name in ("every", "val_every"):

@@ -44,7 +44,7 @@ from tqdm import tqdm
 
 from act3d.model import Act3D, act3d_loss
 from act3d.model.precision import use_bf16
-from act3d.train.budget import MARGIN, StepBudget
+from act3d.train.budget import MARGIN, StepBudget, decision_step
 from act3d.train.checkpoint import (
     checkpoints_dir,
     latest_checkpoint,
@@ -139,17 +139,18 @@ def _check_schedule(saved: TrainConfig, config: TrainConfig, step: int) -> None:
 
 def keep_decided_steps(config: TrainConfig) -> TrainConfig:
     """For resuming ``output_dir`` with the config that started it (``act3d benchmark`` does): where the run has
-    ``optim.minutes`` and its budget already decided ``optim.steps`` (at the end of the warm-up,
-    :mod:`act3d.train.budget`), a copy of ``config`` with the checkpoint's decided count in place of the
-    configured cap; otherwise ``config``. (``act3d train --resume`` starts from the saved config, which holds it.)"""
+    ``optim.minutes``, a copy of ``config`` with the checkpoint's ``optim.steps`` (its budget's decision, or
+    the configured cap before it) and ``optim.restart_step`` (where the budget decides and the cosine begins:
+    :mod:`act3d.train.budget`); otherwise ``config``. (``act3d train --resume`` starts from the saved config,
+    which holds both.)"""
     ckpt = latest_checkpoint(config.output_dir)
-    if config.optim.minutes is None or ckpt is None or read_step(ckpt) < config.optim.warmup_steps:
+    if config.optim.minutes is None or ckpt is None:
         return config
     saved = TrainConfig.from_dict(read_train_config(ckpt)).optim
     if saved.minutes != config.optim.minutes or saved.steps > config.optim.steps:
         return config
     config = copy.deepcopy(config)
-    config.optim.steps = saved.steps
+    config.optim.steps, config.optim.restart_step = saved.steps, saved.restart_step
     return config
 
 
@@ -240,6 +241,9 @@ def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: D
 
 def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext, started: float) -> TrainResult:
     out = Path(config.output_dir)
+    if config.optim.minutes is not None and ckpt is None:  # a budget: the cosine begins where it decides
+        o = config.optim
+        o.restart_step = max(o.restart_step, decision_step(o.warmup_steps, o.steps))
     if d.main and ckpt is not None:
         remove_stale_temporaries(checkpoints_dir(out))
     t = build_training(config, data, ckpt, d)
@@ -247,8 +251,8 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
     total, log_every = config.optim.steps, config.log.every
     generator = torch.Generator(device=d.device)
     budget = None
-    if config.optim.minutes is not None and start <= config.optim.warmup_steps:
-        budget = StepBudget(config.optim.minutes, started, start, config.optim.warmup_steps)
+    if config.optim.minutes is not None and start < config.optim.restart_step:  # not decided yet
+        budget = StepBudget(config.optim.minutes, started, start, config.optim.restart_step)
 
     writer = None
     if d.main:
@@ -306,7 +310,10 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
                 bar.refresh()
                 validated = data.val is not None
         if not validated and data.val is not None and (done % config.log.val_every == 0 or done == total):
+            tick_val = time.perf_counter()
             result.val_metrics = validate_and_log(model, data, caches[1], config, d, bf16, writer, done)
+            if budget is not None:
+                budget.exclude(time.perf_counter() - tick_val)
         if done % config.checkpoint.every == 0 or done == total:
             check_replicas(model, d)
             if d.main:
@@ -327,7 +334,7 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
 
 def _decide_steps(budget: StepBudget, model: Act3D, data: TrainData, val_cache, config: TrainConfig,
                   d: DistContext, bf16: bool, writer, done: int, result: TrainResult) -> int:
-    """At the end of the warm-up: validate once (timed), decide the step count that fits ``optim.minutes``
+    """At the budget's decision step: validate once (timed), decide the step count that fits ``optim.minutes``
     and set it as ``config.optim.steps`` (so the checkpoints save it); returns it."""
     tick = time.perf_counter()
     if data.val is not None:
