@@ -12,8 +12,8 @@ in the checkpoints' config: a run resumed after the decision keeps it; one resum
 timing from the resume.
 
 Why a tenth and not the warm-up: on the 2-core CPU the 8-task ``cpu-benchmark`` run's first 100 steps ran
-at 15.4 samples/s and its next 1,000 at 12-14.5 (median about 13.3), so a decision at step 100 promised
-8,566 steps in 87 minutes that take about 96.
+at 15.4 samples/s and the rest at a median 14.1 (12-15 most of the time), so a decision at step 100 promised
+8,566 steps in 87 minutes that took 92.6.
 """
 
 from __future__ import annotations
