@@ -64,7 +64,7 @@ class StepBudget:
         self.seconds, self.started, self.decide_at = minutes * 60.0, started, decide_at
         self.timed_from = max(start, decide_at // 2)
         self._mark = (start, time.perf_counter())  # replaced at ``timed_from`` when the loop passes it
-        self._excluded = 0.0  # seconds of validation since the mark
+        self._excluded = 0.0  # seconds of validation since the mark (the decision's own included)
 
     def after_step(self, done: int) -> None:
         """Call after each step with the steps done; starts the step timing at ``timed_from``."""
@@ -77,11 +77,11 @@ class StepBudget:
 
     def decide(self, done: int, val_s: float, cap: int, val_every: int, validating: bool,
                device: torch.device, world: int) -> tuple[int, dict[str, float]]:
-        """At ``done == decide_at``, after the timing validation that took ``val_s`` seconds: the total step
-        count, and the timings behind it (seconds; the slowest rank's)."""
+        """At ``done == decide_at``, after the validation there that took ``val_s`` seconds (and was passed to
+        :meth:`exclude`): the total step count, and the timings behind it (seconds; the slowest rank's)."""
         now = time.perf_counter()
         mark_step, mark_time = self._mark
-        step_s = (now - mark_time - val_s - self._excluded) / max(1, done - mark_step)
+        step_s = (now - mark_time - self._excluded) / max(1, done - mark_step)
         timings = torch.tensor([step_s, val_s, now - self.started], dtype=torch.float64, device=device)
         if world > 1:
             dist.all_reduce(timings, op=dist.ReduceOp.MAX)

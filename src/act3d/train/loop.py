@@ -301,19 +301,20 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
                     print(f"step {done}/{total}: loss {means['loss/total']:.4f}, {rate:.1f} samples/s, lr {lr:.2e}",
                           flush=True)
             sums, count, seen, tick = {}, 0, 0, time.perf_counter()
-        validated = False
+        deciding = budget is not None and done == budget.decide_at  # the budget also times a validation here
         if budget is not None:
             budget.after_step(done)
-            if done == budget.decide_at:
-                total = _decide_steps(budget, model, data, caches[1], config, d, bf16, writer, done, result)
-                bar.total = total
-                bar.refresh()
-                validated = data.val is not None
-        if not validated and data.val is not None and (done % config.log.val_every == 0 or done == total):
+        val_s = 0.0
+        if data.val is not None and (deciding or done % config.log.val_every == 0 or done == total):
             tick_val = time.perf_counter()
             result.val_metrics = validate_and_log(model, data, caches[1], config, d, bf16, writer, done)
+            val_s = time.perf_counter() - tick_val
             if budget is not None:
-                budget.exclude(time.perf_counter() - tick_val)
+                budget.exclude(val_s)
+        if deciding:
+            total = _decide_steps(budget, val_s, data.val is not None, config, d, done)
+            bar.total = total
+            bar.refresh()
         if done % config.checkpoint.every == 0 or done == total:
             check_replicas(model, d)
             if d.main:
@@ -332,16 +333,12 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
     return result
 
 
-def _decide_steps(budget: StepBudget, model: Act3D, data: TrainData, val_cache, config: TrainConfig,
-                  d: DistContext, bf16: bool, writer, done: int, result: TrainResult) -> int:
-    """At the budget's decision step: validate once (timed), decide the step count that fits ``optim.minutes``
-    and set it as ``config.optim.steps`` (so the checkpoints save it); returns it."""
-    tick = time.perf_counter()
-    if data.val is not None:
-        result.val_metrics = validate_and_log(model, data, val_cache, config, d, bf16, writer, done)
-    val_s = time.perf_counter() - tick
+def _decide_steps(budget: StepBudget, val_s: float, validating: bool, config: TrainConfig, d: DistContext,
+                  done: int) -> int:
+    """At the budget's decision step, after its validation (``val_s`` seconds): decide the step count that fits
+    ``optim.minutes`` and set it as ``config.optim.steps`` (so the checkpoints save it); returns it."""
     cap = config.optim.steps
-    total, timings = budget.decide(done, val_s, cap, config.log.val_every, data.val is not None, d.device, d.world)
+    total, timings = budget.decide(done, val_s, cap, config.log.val_every, validating, d.device, d.world)
     config.optim.steps = total
     if d.main:
         tqdm.write(f"act3d train: budget optim.minutes={config.optim.minutes:g}: {timings['elapsed_s']:.0f} s spent "
