@@ -3,9 +3,10 @@
 import shutil
 
 import pytest
+import torch
 from fixtures_train import tiny_config, write_demos
 
-from act3d.train.budget import decision_step, steps_within_budget, validations_between
+from act3d.train.budget import MARGIN, decision_step, steps_within_budget, validations_between
 from act3d.train.checkpoint import list_checkpoints, read_train_config
 from act3d.train.config import ConfigError, TrainConfig
 from act3d.train.loop import extend_run, keep_decided_steps, resume_config, train
@@ -108,3 +109,64 @@ def test_two_processes_agree_on_the_decided_count(tmp_path, demos, capsys):
     result = train_in_processes(config, 2)
     assert result.step == 5
     assert TrainConfig.from_dict(read_train_config(result.checkpoint)).optim.steps == 5
+
+
+def test_steps_that_slow_down_after_the_decision_stop_at_the_deadline(tmp_path, demos, monkeypatch, capsys):
+    """The decision (step 4) sees fast steps and plans all 40; then every step takes 25 s more on the budget's
+    clock, so the 5-minute budget runs out before step 40: the run stops inside it, within about two of those
+    steps of its end (what it keeps for them), and saves that step as its last, its config saying so."""
+    import time
+    import types
+
+    import act3d.train.budget as budget_module
+    import act3d.train.loop as loop_module
+
+    late = [0.0]  # seconds the budget's clock is ahead of the real one
+    ahead = types.SimpleNamespace(perf_counter=lambda: time.perf_counter() + late[0])
+    monkeypatch.setattr(budget_module, "time", ahead)
+    real_step = loop_module.train_step
+
+    def slow_step(model, ddp, optimizer, batch, step, *rest):
+        if step >= 4:
+            late[0] += 25.0
+        return real_step(model, ddp, optimizer, batch, step, *rest)
+
+    monkeypatch.setattr(loop_module, "train_step", slow_step)
+    started = time.perf_counter()
+    result = train(tiny_config(demos, tmp_path / "run", *BUDGETED, "optim.minutes=5"))
+    spent = ahead.perf_counter() - started  # on the budget's clock
+    out = capsys.readouterr().out
+    assert "-> optim.steps=40 (configured at most 40" in out  # planned in full at the decision
+    assert f"reached at step {result.step} of 40" in out and result.step < 40
+    assert 300.0 - 4 * 25.0 <= spent <= 300.0, spent  # inside the budget, and not long before its end
+    assert len(result.losses) == result.step and int(result.checkpoint.name) == result.step
+    assert TrainConfig.from_dict(read_train_config(result.checkpoint)).optim.steps == result.step
+
+
+def test_the_deadline_keeps_the_final_validation_and_two_of_the_last_steps_and_leaves_validations_out(monkeypatch):
+    import types
+
+    import act3d.train.budget as budget_module
+    from act3d.train.budget import StepBudget
+
+    clock = [0.0]
+    monkeypatch.setattr(budget_module, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    budget = StepBudget(minutes=1.0, started=0.0, start=0, decide_at=10)  # 60 s; times steps 5-10
+    for done in range(1, 11):
+        clock[0] += 1.0
+        budget.after_step(done)
+    budget.exclude(5.0)  # the decision's validation
+    clock[0] += 5.0
+    total, timings = budget.decide(10, 5.0, 1000, 100, True, torch.device("cpu"), 1)
+    # 15 s spent; 38 more steps of 1 s and the final 5 s validation fit the 58.2 s less the margin
+    assert timings["step_s"] == pytest.approx(1.0) and total == 48 and 60 * (1 - MARGIN) == pytest.approx(58.2)
+    with pytest.raises(RuntimeError, match="not decided"):
+        StepBudget(1.0, 0.0, 0, 10).out_of_time(torch.device("cpu"), 1)
+    clock[0] += 1.0
+    assert not budget.out_of_time(torch.device("cpu"), 1)  # 16 s + a 5 s validation + 2 x 1 s < 60
+    clock[0] += 20.0  # a 20 s validation, then a 1 s step: the step counts as 1 s
+    budget.exclude(20.0)
+    clock[0] += 1.0
+    assert not budget.out_of_time(torch.device("cpu"), 1)  # 37 s + 5 + 2
+    clock[0] += 10.0  # one 10 s step: the next two are reckoned at 10 s each
+    assert budget.out_of_time(torch.device("cpu"), 1)  # 47 s + 5 + 2 x 10 >= 60

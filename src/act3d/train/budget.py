@@ -11,9 +11,18 @@ loading the data count. Every rank uses the slowest rank's timings, so all agree
 in the checkpoints' config: a run resumed after the decision keeps it; one resumed before it decides again,
 timing from the resume.
 
+After the decision the budget is also a deadline: a run whose steps slow down later (the host's speed varies)
+stops at the first step where what is left of ``optim.minutes`` no longer holds the final validation (the
+decision's validation time) and two more steps (each as long as the last one, or the decision's step time if
+that is longer), on any rank; it validates, saves that step as its last
+(``optim.steps`` in its config becomes that step) and says so. The cosine's remaining steps are skipped then; by
+construction they are the run's last few percent, where the learning rate is near 0.
+
 Why a tenth and not the warm-up: on the 2-core CPU the 8-task ``cpu-benchmark`` run's first 100 steps ran
 at 15.4 samples/s and the rest at a median 14.1 (12-15 most of the time), so a decision at step 100 promised
-8,566 steps in 87 minutes that took 92.6.
+8,566 steps in 87 minutes that took 92.6. Why the deadline: deciding at step 1,000 from 0.524 s per step, the
+next run of it promised 8,489 steps in 87 minutes, and then its steps 6,500-8,489 ran at 10-13 samples/s
+(0.6-0.75 s per step) with nothing else on the machine.
 """
 
 from __future__ import annotations
@@ -65,6 +74,10 @@ class StepBudget:
         self.timed_from = max(start, decide_at // 2)
         self._mark = (start, time.perf_counter())  # replaced at ``timed_from`` when the loop passes it
         self._excluded = 0.0  # seconds of validation since the mark (the decision's own included)
+        # set by :meth:`decide`, for the deadline: the decision's validation and step times (seconds)
+        self.val_s: float | None = None
+        self.step_s: float | None = None
+        self._last_check, self._excluded_since_check = 0.0, 0.0
 
     def after_step(self, done: int) -> None:
         """Call after each step with the steps done; starts the step timing at ``timed_from``."""
@@ -72,8 +85,9 @@ class StepBudget:
             self._mark, self._excluded = (done, time.perf_counter()), 0.0
 
     def exclude(self, seconds: float) -> None:
-        """Leave ``seconds`` (a validation inside the timed stretch) out of the step timing."""
+        """Leave ``seconds`` (a validation) out of the step timing (the decision's, then the deadline's)."""
         self._excluded += seconds
+        self._excluded_since_check += seconds
 
     def decide(self, done: int, val_s: float, cap: int, val_every: int, validating: bool,
                device: torch.device, world: int) -> tuple[int, dict[str, float]]:
@@ -88,4 +102,21 @@ class StepBudget:
         step_s, val_s, elapsed = timings.tolist()
         remaining = self.seconds * (1.0 - MARGIN) - elapsed
         total = steps_within_budget(remaining, step_s, val_s, done, cap, val_every, validating)
+        self.val_s, self.step_s = (val_s if validating else 0.0), step_s
+        self._last_check, self._excluded_since_check = now, 0.0
         return total, {"step_s": step_s, "val_s": val_s, "elapsed_s": elapsed, "remaining_s": remaining}
+
+    def out_of_time(self, device: torch.device, world: int) -> bool:
+        """Call after each step past :meth:`decide`: whether what is left of the budget no longer holds the final
+        validation and two steps (each as long as the slower of the decision's step time and the time since the
+        last call less the validations passed to :meth:`exclude`: the last step's) on some rank; every rank
+        gets the same answer."""
+        if self.step_s is None:
+            raise RuntimeError("StepBudget.out_of_time: the budget has not decided yet")
+        now = time.perf_counter()
+        step_s = max(self.step_s, now - self._last_check - self._excluded_since_check)
+        self._last_check, self._excluded_since_check = now, 0.0
+        need = torch.tensor([now - self.started + self.val_s + 2 * step_s], dtype=torch.float64, device=device)
+        if world > 1:
+            dist.all_reduce(need, op=dist.ReduceOp.MAX)
+        return float(need[0]) >= self.seconds

@@ -304,6 +304,10 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
         deciding = budget is not None and done == budget.decide_at  # the budget also times a validation here
         if budget is not None:
             budget.after_step(done)
+            if budget.decide_at < done < total and budget.out_of_time(d.device, d.world):
+                total = _stop_at_deadline(config, d, done, total)
+                bar.total = total
+                bar.refresh()
         val_s = 0.0
         if data.val is not None and (deciding or done % config.log.val_every == 0 or done == total):
             tick_val = time.perf_counter()
@@ -345,6 +349,18 @@ def _decide_steps(budget: StepBudget, val_s: float, validating: bool, config: Tr
                    f"by step {done}, {timings['step_s']:.3f} s per step, {timings['val_s']:.0f} s per validation "
                    f"-> optim.steps={total} (configured at most {cap}; {MARGIN:.0%} of the budget kept as margin)")
     return total
+
+
+def _stop_at_deadline(config: TrainConfig, d: DistContext, done: int, total: int) -> int:
+    """The budget ran out at step ``done`` of the decided ``total``: make ``done`` the last step (saved as
+    ``config.optim.steps``); returns it."""
+    lr = learning_rate(done - 1, config)  # the last step's, on the decided schedule
+    config.optim.steps = done
+    if d.main:
+        tqdm.write(f"act3d train: budget optim.minutes={config.optim.minutes:g} reached at step {done} of {total} "
+                   f"(the steps ran slower than at the decision): stopping there, with the learning rate at "
+                   f"{lr:.2e}")
+    return done
 
 
 def train_step(model: Act3D, ddp: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict, step: int,
