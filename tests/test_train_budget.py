@@ -161,12 +161,12 @@ def test_the_deadline_keeps_the_final_validation_and_two_of_the_last_steps_and_l
     # 15 s spent; 38 more steps of 1 s and the final 5 s validation fit the 58.2 s less the margin
     assert timings["step_s"] == pytest.approx(1.0) and total == 48 and 60 * (1 - MARGIN) == pytest.approx(58.2)
     with pytest.raises(RuntimeError, match="not decided"):
-        StepBudget(1.0, 0.0, 0, 10).out_of_time(torch.device("cpu"), 1)
+        StepBudget(1.0, 0.0, 0, 10).out_of_time(11, torch.device("cpu"), 1)
     clock[0] += 1.0
-    assert not budget.out_of_time(torch.device("cpu"), 1)  # 16 s + a 5 s validation + 2 x 1 s < 60
+    assert not budget.out_of_time(11, torch.device("cpu"), 1)  # 16 s + a 5 s validation + 2 x 1 s < 60
     clock[0] += 20.0  # a 20 s validation, then a 1 s step: the step counts as 1 s
     budget.exclude(20.0)
     clock[0] += 1.0
-    assert not budget.out_of_time(torch.device("cpu"), 1)  # 37 s + 5 + 2
+    assert not budget.out_of_time(12, torch.device("cpu"), 1)  # 37 s + 5 + 2
     clock[0] += 10.0  # one 10 s step: the next two are reckoned at 10 s each
-    assert budget.out_of_time(torch.device("cpu"), 1)  # 47 s + 5 + 2 x 10 >= 60
+    assert budget.out_of_time(13, torch.device("cpu"), 1)  # 47 s + 5 + 2 x 10 >= 60

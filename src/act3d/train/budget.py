@@ -72,30 +72,37 @@ class StepBudget:
     def __init__(self, minutes: float, started: float, start: int, decide_at: int):
         self.seconds, self.started, self.decide_at = minutes * 60.0, started, decide_at
         self.timed_from = max(start, decide_at // 2)
-        self._mark = (start, time.perf_counter())  # replaced at ``timed_from`` when the loop passes it
+        # (step, time) the step timing runs from: replaced at ``timed_from`` when the loop passes it, then at the
+        # decision and at each deadline check
+        self._mark = (start, time.perf_counter())
         self._excluded = 0.0  # seconds of validation since the mark (the decision's own included)
         # set by :meth:`decide`, for the deadline: the decision's validation and step times (seconds)
         self.val_s: float | None = None
         self.step_s: float | None = None
-        self._last_check, self._excluded_since_check = 0.0, 0.0
+
+    def _seconds_per_step(self, now: float, done: int) -> float:
+        """Seconds per step since the mark, validations passed to :meth:`exclude` left out."""
+        mark_step, mark_time = self._mark
+        return (now - mark_time - self._excluded) / max(1, done - mark_step)
+
+    def _mark_at(self, done: int, now: float) -> None:
+        self._mark, self._excluded = (done, now), 0.0
 
     def after_step(self, done: int) -> None:
         """Call after each step with the steps done; starts the step timing at ``timed_from``."""
         if done == self.timed_from:
-            self._mark, self._excluded = (done, time.perf_counter()), 0.0
+            self._mark_at(done, time.perf_counter())
 
     def exclude(self, seconds: float) -> None:
         """Leave ``seconds`` (a validation) out of the step timing (the decision's, then the deadline's)."""
         self._excluded += seconds
-        self._excluded_since_check += seconds
 
     def decide(self, done: int, val_s: float, cap: int, val_every: int, validating: bool,
                device: torch.device, world: int) -> tuple[int, dict[str, float]]:
         """At ``done == decide_at``, after the validation there that took ``val_s`` seconds (and was passed to
         :meth:`exclude`): the total step count, and the timings behind it (seconds; the slowest rank's)."""
         now = time.perf_counter()
-        mark_step, mark_time = self._mark
-        step_s = (now - mark_time - self._excluded) / max(1, done - mark_step)
+        step_s = self._seconds_per_step(now, done)
         timings = torch.tensor([step_s, val_s, now - self.started], dtype=torch.float64, device=device)
         if world > 1:
             dist.all_reduce(timings, op=dist.ReduceOp.MAX)
@@ -103,19 +110,19 @@ class StepBudget:
         remaining = self.seconds * (1.0 - MARGIN) - elapsed
         total = steps_within_budget(remaining, step_s, val_s, done, cap, val_every, validating)
         self.val_s, self.step_s = (val_s if validating else 0.0), step_s
-        self._last_check, self._excluded_since_check = now, 0.0
+        self._mark_at(done, now)
         return total, {"step_s": step_s, "val_s": val_s, "elapsed_s": elapsed, "remaining_s": remaining}
 
-    def out_of_time(self, device: torch.device, world: int) -> bool:
-        """Call after each step past :meth:`decide`: whether what is left of the budget no longer holds the final
-        validation and two steps (each as long as the slower of the decision's step time and the time since the
-        last call less the validations passed to :meth:`exclude`: the last step's) on some rank; every rank
-        gets the same answer."""
+    def out_of_time(self, done: int, device: torch.device, world: int) -> bool:
+        """Call after each step past :meth:`decide` with the steps done: whether what is left of the budget no
+        longer holds the final validation and two steps (each as long as the slower of the decision's step time
+        and the last step's, validations passed to :meth:`exclude` left out) on some rank; every rank gets the
+        same answer."""
         if self.step_s is None:
             raise RuntimeError("StepBudget.out_of_time: the budget has not decided yet")
         now = time.perf_counter()
-        step_s = max(self.step_s, now - self._last_check - self._excluded_since_check)
-        self._last_check, self._excluded_since_check = now, 0.0
+        step_s = max(self.step_s, self._seconds_per_step(now, done))
+        self._mark_at(done, now)
         need = torch.tensor([now - self.started + self.val_s + 2 * step_s], dtype=torch.float64, device=device)
         if world > 1:
             dist.all_reduce(need, op=dist.ReduceOp.MAX)

@@ -304,7 +304,7 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
         deciding = budget is not None and done == budget.decide_at  # the budget also times a validation here
         if budget is not None:
             budget.after_step(done)
-            if budget.decide_at < done < total and budget.out_of_time(d.device, d.world):
+            if budget.decide_at < done < total and budget.out_of_time(done, d.device, d.world):
                 total = _stop_at_deadline(config, d, done, total)
                 bar.total = total
                 bar.refresh()
