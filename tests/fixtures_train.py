@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 from fixtures_data import make_demo
 
 from act3d.data.store import DemoWriter
+from act3d.train.checkpoint import list_checkpoints
 from act3d.train.config import TrainConfig, load_train_config
 
 SIZE = 64
@@ -32,3 +34,11 @@ def tiny_config(paths, out: Path, *overrides: str) -> TrainConfig:
         "checkpoint.every=2", "checkpoint.keep_last=0", f"output_dir={out}",
     ]
     return load_train_config(None, base + list(overrides))
+
+
+def interrupt_after(out: Path, step: int) -> None:
+    """Leave ``out`` as a run killed right after writing checkpoint ``step``: later checkpoints gone."""
+    for later in list_checkpoints(out):
+        if int(later.name) > step:
+            shutil.rmtree(later)
+    (out / "checkpoints" / "last").unlink()

@@ -85,6 +85,8 @@ def test_overrides_and_round_trip(tmp_path):
     ("data.task_weights.reach_target=0", r"data.task_weights\['reach_target'\]"),
     ("data.task_weights.reach_target=1.5", "data.task_weights"),
     ("data.task_weights=[2]", "data.task_weights"),
+    ("data.keypose_focus=0", "data.keypose_focus=0.0: must be a number > 0"),
+    ("data.keypose_focus=0.25", "data.keypose_focus: needs data.sample_by='episode'"),
     ("model.token_colour=yes", "model.token_colour"),
     ("data.feature_cache=true", "data.feature_cache"),  # with augmentation on: rejected
     ("model.token_colour_cells=3", "token_colour_cells=3"),

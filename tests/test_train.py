@@ -3,12 +3,11 @@ schedule, feature cache, command line."""
 
 import collections
 import math
-import shutil
 
 import numpy as np
 import pytest
 import torch
-from fixtures_train import tiny_config, write_demos
+from fixtures_train import interrupt_after, tiny_config, write_demos
 
 from act3d import cli
 from act3d.model import Act3D
@@ -81,14 +80,6 @@ def test_end_to_end_train_checkpoint_resume_evaluate(tmp_path, demos):
     assert expected <= tags
 
 
-def _interrupt_after(out, step: int) -> None:
-    """Leave ``out`` as a run killed right after writing checkpoint ``step``: later checkpoints gone."""
-    for later in list_checkpoints(out):
-        if int(later.name) > step:
-            shutil.rmtree(later)
-    (out / "checkpoints" / "last").unlink()
-
-
 def test_resume_in_the_middle_of_the_cosine_decay_is_exact(tmp_path, demos):
     """A run interrupted at step 3 of 6 (learning rate mid-decay) and resumed == the run straight:
     same losses, same weights."""
@@ -99,7 +90,7 @@ def test_resume_in_the_middle_of_the_cosine_decay_is_exact(tmp_path, demos):
     config = tiny_config(train_file, tmp_path / "b", *extra)
     assert 0.1 * config.optim.lr < learning_rate(3, config) < 0.9 * config.optim.lr  # mid-decay
     train(config)
-    _interrupt_after(tmp_path / "b", 3)
+    interrupt_after(tmp_path / "b", 3)
     resumed = train(config, resume=True)
     assert resumed.losses == straight.losses[3:]
     a, b = weights(straight.model), weights(resumed.model)
@@ -127,7 +118,7 @@ def test_changing_the_cosine_length_on_resume_is_refused_and_extend_restarts_it(
     saved = TrainConfig.from_dict(read_train_config(result.checkpoint))
     assert saved.optim.restart_step == 4 and saved.optim.steps == 8
     # the extended run, interrupted at step 6 and resumed as saved, continues exactly
-    _interrupt_after(out, 6)
+    interrupt_after(out, 6)
     again = train(resume_config(out), resume=True)
     assert again.losses == result.losses[2:]
     a, b = weights(result.model), weights(again.model)

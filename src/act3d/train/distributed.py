@@ -76,6 +76,15 @@ def mean_over_ranks(values: dict[str, float], d: DistContext) -> dict[str, float
     return {k: float(v) / d.world for k, v in zip(keys, t.tolist(), strict=True)}
 
 
+def from_main(value, d: DistContext):
+    """Rank 0's ``value`` on every rank (any picklable object)."""
+    if d.world == 1:
+        return value
+    box = [value]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
 def check_replicas(model: Act3D, d: DistContext) -> None:
     """Every rank must hold the same weights (a cheap float64 checksum, gathered)."""
     if d.world == 1:

@@ -50,6 +50,7 @@ from act3d.train.checkpoint import (
     latest_checkpoint,
     list_checkpoints,
     load_checkpoint,
+    read_keypose_misses,
     read_step,
     read_train_config,
     read_world_size,
@@ -61,13 +62,14 @@ from act3d.train.data import TrainData, batch_to_model, prepare_data
 from act3d.train.distributed import (
     DistContext,
     check_replicas,
+    from_main,
     mean_over_ranks,
     on_main_while_others_wait,
     setup_distributed,
 )
 from act3d.train.features import BackboneFeatureCache
 from act3d.train.optim import build_optimizer, learning_rate
-from act3d.train.sampling import StepBatches, make_loader, sampling_groups, stream_seed
+from act3d.train.sampling import StepBatches, focus_weights, keypose_misses, make_loader, sampling_groups, stream_seed
 from act3d.train.validation import error_floats, validate_and_log
 
 # fields that may change between a run and its resumption (everything else must match the checkpoint)
@@ -206,7 +208,8 @@ def train(config: TrainConfig, resume: bool = False) -> TrainResult:
 @dataclass
 class Training:
     """Everything one rank's loop needs: the model (and its DDP wrapper ``ddp``, or the model itself),
-    optimizer, first step, bf16 flag, (train, validation) feature caches and the batch loader."""
+    optimizer, first step, bf16 flag, (train, validation) feature caches, the batch loader and the keypose
+    miss rates its sampling weights come from (``data.keypose_focus``; None = unweighted)."""
 
     model: Act3D
     ddp: torch.nn.Module
@@ -215,6 +218,7 @@ class Training:
     bf16: bool
     caches: tuple
     loader: torch.utils.data.DataLoader
+    misses: dict[str, dict[int, float]] | None = None
 
 
 def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext) -> Training:
@@ -233,10 +237,20 @@ def build_training(config: TrainConfig, data: TrainData, ckpt: Path | None, d: D
     if d.world > 1:
         ids = [d.device.index] if d.device.type == "cuda" else None
         ddp = DistributedDataParallel(model, device_ids=ids, forward_sync_buffers=False)
+    misses = read_keypose_misses(ckpt) if ckpt is not None and config.data.keypose_focus is not None else None
+    loader = step_loader(config, data, caches[0], d, start, misses)
+    return Training(model, ddp, optimizer, start, use_bf16(config.optim.bf16, d.device), caches, loader, misses)
+
+
+def step_loader(config: TrainConfig, data: TrainData, cache, d: DistContext, start: int,
+                misses: dict[str, dict[int, float]] | None) -> torch.utils.data.DataLoader:
+    """The loader of this rank's batches for steps ``start`` .. ``optim.steps - 1``, drawn with the
+    ``data.keypose_focus`` weights of ``misses`` (None: unweighted)."""
     groups = sampling_groups(data, config.data.sample_by, config.data.task_weights)
-    batches = StepBatches(groups, config.optim.batch_size, config.seed, start, config.optim.steps, d.rank, d.world)
-    loader = make_loader(data.train, caches[0], batches, config.data.num_workers)
-    return Training(model, ddp, optimizer, start, use_bf16(config.optim.bf16, d.device), caches, loader)
+    weights = None if misses is None else focus_weights(data, groups, misses, config.data.keypose_focus)
+    batches = StepBatches(groups, config.optim.batch_size, config.seed, start, config.optim.steps, d.rank, d.world,
+                          weights)
+    return make_loader(data.train, cache, batches, config.data.num_workers)
 
 
 def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext, started: float) -> TrainResult:
@@ -275,9 +289,11 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
     count, seen, tick = 0, 0, time.perf_counter()
     bar = tqdm(total=total, initial=start, unit="step", desc="train", disable=None if d.main else True)
     model.train()
-    for step, batch in zip(range(start, config.optim.steps), t.loader, strict=True):
+    batches = iter(t.loader)
+    for step in range(start, config.optim.steps):
         if step == total:  # a budget decided fewer steps than the loader holds
             break
+        batch = next(batches)
         lr = learning_rate(step, config)
         terms, output, targets = train_step(model, t.ddp, optimizer, batch, step, config, generator, d, bf16)
         loss = float(terms["total"])
@@ -319,11 +335,18 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
             total = _decide_steps(budget, val_s, data.val is not None, config, d, done)
             bar.total = total
             bar.refresh()
+        if val_s > 0 and config.data.keypose_focus is not None and done < total:
+            t.misses = from_main(keypose_misses(result.val_metrics), d)
+            del batches  # its workers stop; the next steps are drawn with the new weights
+            batches = iter(step_loader(config, data, caches[0], d, done, t.misses))
+            if d.main:
+                tqdm.write(_focus_summary(t.misses, config.data.keypose_focus))
         if done % config.checkpoint.every == 0 or done == total:
             check_replicas(model, d)
             if d.main:
                 result.checkpoint = save_checkpoint(out, done, model, optimizer, config.to_dict(),
-                                                    config.checkpoint.keep_last, world_size=d.world)
+                                                    config.checkpoint.keep_last, world_size=d.world,
+                                                    keypose_misses=t.misses)
             if d.world > 1:
                 dist.barrier()
         result.step = done
@@ -349,6 +372,14 @@ def _decide_steps(budget: StepBudget, val_s: float, validating: bool, config: Tr
                    f"by step {done}, {timings['step_s']:.3f} s per step, {timings['val_s']:.0f} s per validation "
                    f"-> optim.steps={total} (configured at most {cap}; {MARGIN:.0%} of the budget kept as margin)")
     return total
+
+
+def _focus_summary(misses: dict[str, dict[int, float]], floor: float, shown: int = 4) -> str:
+    """One line: the keyposes that validation misses most, each with how much more often its demo now draws it
+    than one of its keyposes that validation hits."""
+    worst = sorted(((m, task, k) for task, by_k in misses.items() for k, m in by_k.items() if m > 0), reverse=True)
+    text = "; ".join(f"{task} keypose {k} ({m:.0%} missed, x{(floor + m) / floor:.1f})" for m, task, k in worst[:shown])
+    return "act3d train: keypose focus: " + (text or "no held-out keypose missed: unweighted")
 
 
 def _stop_at_deadline(config: TrainConfig, d: DistContext, done: int, total: int) -> int:
