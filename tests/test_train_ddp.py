@@ -2,6 +2,7 @@
 ``act3d train --procs 2`` (:func:`train_in_processes`) trains the same way; two torchrun "nodes" on this
 machine (c10d rendezvous on 127.0.0.1) train one run; resume checks the number of processes."""
 
+import json
 import os
 import socket
 import subprocess
@@ -131,3 +132,38 @@ def test_resume_refuses_another_number_of_processes(tmp_path):
     config.optim.steps = 4
     with pytest.raises(ConfigError, match=r"trained by 1 process\(es\), this run has 2"):
         train_in_processes(config, 2, resume=True)
+
+
+FOCUS_SCRIPT = """
+import json, os, sys
+sys.path.insert(0, {tests!r})
+from fixtures_train import tiny_config
+from act3d.train import loop
+
+drawn_with = []  # the miss rates each of this rank's loaders was built with
+build = loop.step_loader
+loop.step_loader = lambda *args: (drawn_with.append(args[5]), build(*args))[1]
+config = tiny_config({data!r}, {out!r}, "optim.steps=4", "checkpoint.every=4", "data.val_fraction=0.25",
+                     "data.sample_by=episode", "data.keypose_focus=0.25", "log.val_every=2")
+loop.train(config)
+with open(os.path.join({out!r}, "rank" + os.environ["RANK"] + ".json"), "w") as f:
+    json.dump(drawn_with, f)
+"""
+
+
+def test_keypose_focus_gives_every_rank_rank_0s_validation_miss_rates(tmp_path):
+    """Only rank 0 validates; after its validation at step 2 both ranks draw with its miss rates."""
+    data = write_demos(tmp_path / "demos.hdf5", n=4)
+    out = tmp_path / "run"
+    out.mkdir()
+    script = tmp_path / "ddp_focus.py"
+    script.write_text(FOCUS_SCRIPT.format(tests=str(TESTS), data=str(data), out=str(out)))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "CUDA_VISIBLE_DEVICES": ""}
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script)],
+        env=env, capture_output=True, text=True, timeout=240,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    r0, r1 = (json.loads((out / f"rank{r}.json").read_text()) for r in range(2))
+    assert r0[0] is None and len(r0) == 2 and set(r0[1]) == {"lift_box"} and r0[1]["lift_box"]  # step 0, step 2
+    assert r1 == r0
