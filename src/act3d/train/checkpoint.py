@@ -178,19 +178,24 @@ def remove_stale_temporaries(root: str | os.PathLike) -> list[Path]:
     return removed
 
 
+def _step_file(checkpoint: str | os.PathLike) -> dict[str, Any]:
+    """The JSON saved with the step: step, world_size, and keypose_misses where the run had them."""
+    return json.loads((Path(checkpoint) / TRAINING_STATE / STEP_FILE).read_text())
+
+
 def read_step(checkpoint: str | os.PathLike) -> int:
-    return int(json.loads((Path(checkpoint) / TRAINING_STATE / STEP_FILE).read_text())["step"])
+    return int(_step_file(checkpoint)["step"])
 
 
 def read_keypose_misses(checkpoint: str | os.PathLike) -> dict[str, dict[int, float]] | None:
     """The keypose miss rates saved with ``checkpoint`` (None if it has none)."""
-    saved = json.loads((Path(checkpoint) / TRAINING_STATE / STEP_FILE).read_text()).get("keypose_misses")
+    saved = _step_file(checkpoint).get("keypose_misses")
     return None if saved is None else {t: {int(k): float(v) for k, v in m.items()} for t, m in saved.items()}
 
 
 def read_world_size(checkpoint: str | os.PathLike) -> int | None:
     """The number of processes that trained ``checkpoint``; None for checkpoints older than this field."""
-    return json.loads((Path(checkpoint) / TRAINING_STATE / STEP_FILE).read_text()).get("world_size")
+    return _step_file(checkpoint).get("world_size")
 
 
 def read_train_config(checkpoint: str | os.PathLike) -> dict[str, Any]:
