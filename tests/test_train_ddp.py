@@ -35,18 +35,25 @@ torch.save({{"weights": result.model.state_dict(), "losses": result.losses}}, os
 """
 
 
-def test_two_processes_keep_identical_replicas(tmp_path):
+def _two_ranks(tmp_path: Path, script: str) -> tuple[Path, Path]:
+    """Run ``script`` (formatted with tests, data, out) as two torchrun processes on 4 synthetic demos; it must
+    exit 0. Returns (the demo file, the run folder ``out``)."""
     data = write_demos(tmp_path / "demos.hdf5", n=4)
     out = tmp_path / "run"
     out.mkdir()
-    script = tmp_path / "ddp_train.py"
-    script.write_text(SCRIPT.format(tests=str(TESTS), data=str(data), out=str(out)))
+    path = tmp_path / "ddp_script.py"
+    path.write_text(script.format(tests=str(TESTS), data=str(data), out=str(out)))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "CUDA_VISIBLE_DEVICES": ""}
     proc = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script)],
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(path)],
         env=env, capture_output=True, text=True, timeout=240,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return data, out
+
+
+def test_two_processes_keep_identical_replicas(tmp_path):
+    data, out = _two_ranks(tmp_path, SCRIPT)
     r0, r1 = (torch.load(out / f"rank{r}.pt", weights_only=True) for r in range(2))
     assert r0["losses"] != r1["losses"]  # each rank trained on its own shard of every batch
     assert r0["weights"].keys() == r1["weights"].keys()
@@ -153,17 +160,7 @@ with open(os.path.join({out!r}, "rank" + os.environ["RANK"] + ".json"), "w") as 
 
 def test_keypose_focus_gives_every_rank_rank_0s_validation_miss_rates(tmp_path):
     """Only rank 0 validates; after its validation at step 2 both ranks draw with its miss rates."""
-    data = write_demos(tmp_path / "demos.hdf5", n=4)
-    out = tmp_path / "run"
-    out.mkdir()
-    script = tmp_path / "ddp_focus.py"
-    script.write_text(FOCUS_SCRIPT.format(tests=str(TESTS), data=str(data), out=str(out)))
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "CUDA_VISIBLE_DEVICES": ""}
-    proc = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(script)],
-        env=env, capture_output=True, text=True, timeout=240,
-    )
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    _, out = _two_ranks(tmp_path, FOCUS_SCRIPT)
     r0, r1 = (json.loads((out / f"rank{r}.json").read_text()) for r in range(2))
     assert r0[0] is None and len(r0) == 2 and set(r0[1]) == {"lift_box"} and r0[1]["lift_box"]  # step 0, step 2
     assert r1 == r0
