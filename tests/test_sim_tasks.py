@@ -124,8 +124,7 @@ def test_stack_blocks_on_block_expert_moves_the_blocks_nearest_the_base_first():
         others = [env.scene.body_pose(f"block{i}")[0] for i in range(1, 4)]
         by_distance = sorted(others, key=lambda p: np.linalg.norm((p - base)[:2]))
         plan = env.task.expert(env.scene)
-        assert np.allclose(plan[0].position[:2], base[:2])  # the gripper starts above the base
-        picks = [plan[2].position, plan[10].position]  # the grasp keypose of each pick (4 pick + 4 place)
+        picks = [plan[1].position, plan[9].position]  # the grasp keypose of each pick (4 pick + 4 place)
         for pick, block in zip(picks, by_distance[:2], strict=True):
             assert np.linalg.norm((pick - block)[:2]) < 1e-6, (seed, pick, block)
 

@@ -1,12 +1,5 @@
 """Slide the block onto the target of a named colour by pushing it with the closed gripper.
-5 keyposes; the push direction (and gripper yaw) changes per episode.
-
-Expert version 2 first moves above the named target, then above the point behind the block. Version 1
-went straight to the point above the one behind the block: that point lies on the far side of the block
-from the named square, 13 cm above the table, so a policy had to ground the colour and the push
-direction in one prediction; it missed it in most held-out demos and pushed toward the other target in
-27 of 44 failed episodes (README "Whole benchmark with keypose focus"). From above the target, the
-point behind lies on the line from the gripper through the block."""
+4 keyposes; the push direction (and gripper yaw) changes per episode."""
 
 from __future__ import annotations
 
@@ -35,7 +28,6 @@ class SlideBlockToTarget(ColourTask):
         "slide the block onto the {color} area",
     )
     colour_of = "target"
-    expert_version = 2
     #: target squares in the scene; ``target0`` is always the named one
     n_targets = N_TARGETS
 
@@ -68,8 +60,8 @@ class SlideBlockToTarget(ColourTask):
         return [self._push(scene, f"target{i}") for i in range(1, self.n_targets)]
 
     def _push(self, scene, target_body: str):
-        """Keyposes pushing the block onto ``target_body``: home, above the target, above the point behind
-        the block, that point, the push's end."""
+        """Keyposes pushing the block onto ``target_body``: home, above the point behind the block, that
+        point, the push's end."""
         home, home_quat = scene.ee_pose()
         block = scene.body_pose("block")[0]
         target = scene.body_pose(target_body)[0]
@@ -79,13 +71,11 @@ class SlideBlockToTarget(ColourTask):
         yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2  # fingers side by side across the push
         q = top_down_quat(yaw)
         z = TABLE_TOP_Z + 0.03
-        lift = [0, 0, 0.1]
         behind = np.r_[block[:2] - d * (HALF + FINGER + 0.03), z]
         end = np.r_[target[:2] - d * (HALF + FINGER), z]
         return [
             keypose(home, home_quat, False),
-            keypose(np.r_[target[:2], z] + lift, q, False),
-            keypose(behind + lift, q, False),
+            keypose(behind + [0, 0, 0.1], q, False),
             keypose(behind, q, False),
             keypose(end, q, False, ignore_collisions=True),
         ]

@@ -2,11 +2,7 @@
 (Called ``stack_blocks`` until RLBench's definition took that name for the peract18 suite; demos and
 results recorded before then under ``stack_blocks`` are of this task.) Blocks lie at random yaw;
 each placed block is aligned with the base; the expert moves the blocks nearest the base first.
-Expert version 3 starts above the base block (1 keypose), then 8 keyposes per moved block; so every
-pick starts with the gripper above the base and goes to the block nearest it. Version 2 went from home
-straight to the first pick, so one prediction had to ground the colour and find the block nearest it;
-its first pick went to another object in 18 of 50 failed episodes (README "Whole benchmark with
-keypose focus")."""
+8 keyposes per moved block."""
 
 from __future__ import annotations
 
@@ -18,11 +14,9 @@ from act3d.sim.tasks.base import (
     Task,
     box_body,
     grasp_yaw,
-    keypose,
     pick_keyposes,
     place_keyposes,
     sample_positions,
-    top_down_quat,
     yaw_of,
     z_quat,
 )
@@ -30,7 +24,6 @@ from act3d.sim.tasks.base import (
 HALF = 0.02
 N_BLOCKS = 4
 COUNTS = (2, 3)
-APPROACH = 0.12  # m above a block's centre where the gripper waits before going down to it
 
 
 class StackBlocksOnBlock(Task):
@@ -40,7 +33,7 @@ class StackBlocksOnBlock(Task):
         "put blocks on the {color} block until the stack is {n} high",
     )
     variations = tuple(f"stack of {n}" for n in COUNTS)
-    expert_version = 3
+    expert_version = 2
 
     @classmethod
     def variation_args(cls, variation: int) -> dict:
@@ -61,14 +54,14 @@ class StackBlocksOnBlock(Task):
     def expert(self, scene):
         base, base_quat = scene.body_pose("block0")
         place_yaw = grasp_yaw(yaw_of(base_quat))
-        out = [keypose(base + [0, 0, APPROACH], top_down_quat(place_yaw), True)]
+        out = []
         # blocks are moved nearest-to-the-base first: an order the policy can see (an index order would
         # be a random choice among identical-looking candidates, which no policy can learn)
         poses = {i: scene.body_pose(f"block{i}") for i in range(1, N_BLOCKS)}
         order = sorted(poses, key=lambda i: float(np.linalg.norm((poses[i][0] - base)[:2])))
         for k, i in enumerate(order[: self.n - 1], start=1):
             pos, quat = poses[i]
-            out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), approach=APPROACH, lift=APPROACH + 2 * HALF * k)
+            out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=0.12 + 2 * HALF * k)
             target = base + [0, 0, 2 * HALF * k + 0.004]
             out += place_keyposes(target, place_yaw, approach=0.06, retreat=0.06)
         return out
