@@ -113,20 +113,24 @@ def test_slide_pushing_toward_the_other_target_is_wrong_object():
     env.close()
     assert len(distractors) == 1 and len(distractors[0]) == len(expert)
     other = distractors[0]
-    # the same block, the other target: the start is the same, the point behind the block is not
+    # the same block, the other target: the start is the same, the target and the point behind are not
     assert np.allclose(other[0].position, expert[0].position)
     assert np.linalg.norm(np.asarray(other[1].position) - expert[1].position) > 0.08
+    assert np.linalg.norm(np.asarray(other[2].position) - expert[2].position) > 0.08
 
     def judged(keyposes, alternatives):
         return categorise("slide_block_to_target", expert, objects, keyposes, [None] * len(keyposes), alternatives)
 
-    wrong_side = [expert[0], other[1]]
+    # above the other target: another object, with or without the distractor's keyposes
+    assert judged([expert[0], other[1]], ())["category"] == "wrong_object"
+    # above the named target, then behind the block on the other target's side
+    wrong_side = [expert[0], expert[1], other[2]]
     assert judged(wrong_side, distractors)["category"] == "wrong_object"
     assert judged(wrong_side, ())["category"] == "position"  # the point behind lies at no object
     # as far off, but not toward the other target's push: a position error
-    miss = np.asarray(other[1].position) - expert[1].position
-    away = moved(expert[1], offset=-miss)
-    got = judged([expert[0], away], distractors)
+    miss = np.asarray(other[2].position) - expert[2].position
+    away = moved(expert[2], offset=-miss)
+    got = judged([expert[0], expert[1], away], distractors)
     assert got["category"] == "position" and got["position_error"] == pytest.approx(np.linalg.norm(miss))
     assert judged(expert, distractors)["category"] == "out_of_keyposes"
 

@@ -10,6 +10,7 @@ pytest.importorskip("robosuite")
 from act3d.sim.env import SimEnv  # noqa: E402
 from act3d.sim.record import record_episode  # noqa: E402
 from act3d.sim.tasks import TASKS, get_task  # noqa: E402
+from act3d.sim.tasks.base import top_down_quat  # noqa: E402
 
 ALL = sorted(TASKS)
 
@@ -127,6 +128,27 @@ def test_stack_blocks_on_block_expert_moves_the_blocks_nearest_the_base_first():
         picks = [plan[1].position, plan[9].position]  # the grasp keypose of each pick (4 pick + 4 place)
         for pick, block in zip(picks, by_distance[:2], strict=True):
             assert np.linalg.norm((pick - block)[:2]) < 1e-6, (seed, pick, block)
+
+
+def test_slide_block_to_target_expert_first_goes_above_the_named_target_in_the_home_orientation():
+    """Expert version 3: keypose 1 lies above the named target with the home orientation (only the colour
+    decides it); the push yaw (fingers across the push) starts at keypose 2, above the point behind the block."""
+    env = SimEnv("slide_block_to_target")
+    for seed in range(4):
+        env.reset(seed, variation=seed % 2, cameras=False)
+        _, home_quat = env.scene.ee_pose()
+        target = env.scene.body_pose("target0")[0]
+        block = env.scene.body_pose("block")[0]
+        plan = env.task.expert(env.scene)
+        assert len(plan) == 5
+        assert np.allclose(plan[1].position[:2], target[:2]) and plan[1].position[2] > target[2] + 0.05
+        assert abs(np.dot(plan[1].quat, home_quat)) == pytest.approx(1.0)  # the same rotation as at home
+        d = (target - block)[:2] / np.linalg.norm((target - block)[:2])
+        behind = np.asarray(plan[3].position[:2]) - block[:2]
+        assert np.dot(behind, d) < -0.03 and abs(d[0] * behind[1] - d[1] * behind[0]) < 1e-6  # on the line
+        yaw = (np.arctan2(d[1], d[0]) + np.pi / 2) % np.pi - np.pi / 2
+        for k in (2, 3, 4):
+            assert abs(np.dot(plan[k].quat, top_down_quat(yaw))) == pytest.approx(1.0), (seed, k)
 
 
 def test_put_nut_on_peg_expert_places_with_one_orientation_at_a_fixed_offset():

@@ -1,5 +1,15 @@
 """Slide the block onto the target of a named colour by pushing it with the closed gripper.
-4 keyposes; the push direction (and gripper yaw) changes per episode."""
+5 keyposes; the push direction (and gripper yaw) changes per episode.
+
+Expert version 3 first moves above the named target, keeping the home orientation, then above the point
+behind the block, where it turns to the push yaw. Version 1 went straight to the point above the one behind
+the block: that point lies on the far side of the block from the named square, 13 cm above the table, so a
+policy had to ground the colour and the push direction in one prediction; it missed it in most held-out demos
+and pushed toward the other target in 27 of 44 failed episodes (README "Whole benchmark with keypose focus").
+From above the target, the point behind lies on the line from the gripper through the block. Version 2 did
+the same but already turned to the push yaw above the target; the policy got that yaw wrong in 17 episodes
+(README "Whole benchmark with target-first experts"), so version 3 leaves the first keypose nothing to get
+wrong but its position."""
 
 from __future__ import annotations
 
@@ -28,6 +38,7 @@ class SlideBlockToTarget(ColourTask):
         "slide the block onto the {color} area",
     )
     colour_of = "target"
+    expert_version = 3
     #: target squares in the scene; ``target0`` is always the named one
     n_targets = N_TARGETS
 
@@ -60,8 +71,8 @@ class SlideBlockToTarget(ColourTask):
         return [self._push(scene, f"target{i}") for i in range(1, self.n_targets)]
 
     def _push(self, scene, target_body: str):
-        """Keyposes pushing the block onto ``target_body``: home, above the point behind the block, that
-        point, the push's end."""
+        """Keyposes pushing the block onto ``target_body``: home, above the target (home orientation), above
+        the point behind the block, that point, the push's end (push yaw)."""
         home, home_quat = scene.ee_pose()
         block = scene.body_pose("block")[0]
         target = scene.body_pose(target_body)[0]
@@ -71,11 +82,13 @@ class SlideBlockToTarget(ColourTask):
         yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2  # fingers side by side across the push
         q = top_down_quat(yaw)
         z = TABLE_TOP_Z + 0.03
+        lift = [0, 0, 0.1]
         behind = np.r_[block[:2] - d * (HALF + FINGER + 0.03), z]
         end = np.r_[target[:2] - d * (HALF + FINGER), z]
         return [
             keypose(home, home_quat, False),
-            keypose(behind + [0, 0, 0.1], q, False),
+            keypose(np.r_[target[:2], z] + lift, home_quat, False),
+            keypose(behind + lift, q, False),
             keypose(behind, q, False),
             keypose(end, q, False, ignore_collisions=True),
         ]
