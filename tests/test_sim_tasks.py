@@ -151,6 +151,19 @@ def test_slide_block_to_target_expert_first_goes_above_the_named_target_in_the_h
             assert abs(np.dot(plan[k].quat, top_down_quat(yaw))) == pytest.approx(1.0), (seed, k)
 
 
+def test_slide_block_to_color_target_keeps_the_version_1_push():
+    """peract18's slide shares the push but not version 3's first keypose: its demos, expert rates and
+    checkpoint were measured with the four-keypose push (straight above the point behind the block)."""
+    assert get_task("slide_block_to_color_target").expert_version == 1
+    env = SimEnv("slide_block_to_color_target")
+    env.reset(0, variation=0, cameras=False)
+    block = env.scene.body_pose("block")[0]
+    plan = env.task.expert(env.scene)
+    assert len(plan) == 4
+    assert np.allclose(plan[1].position[:2], plan[2].position[:2])  # above the point behind, then down to it
+    assert 0.03 < np.linalg.norm(np.asarray(plan[2].position[:2]) - block[:2]) < 0.1
+
+
 def test_put_nut_on_peg_expert_places_with_one_orientation_at_a_fixed_offset():
     """The nut is turned while carried, so every episode's placing keyposes share one gripper
     orientation and one offset from the peg (the handle along -x), whatever the nut's random yaw."""

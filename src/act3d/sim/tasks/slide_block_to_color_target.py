@@ -1,7 +1,9 @@
 """RLBench's slide_block_to_color_target (PerAct's suite): four targets, coloured green, blue, pink
 and yellow, lie on the four sides of a block (their order around it and the whole arrangement's
 rotation random per episode); push the block onto the named one with the closed gripper. The push
-itself is :class:`~act3d.sim.tasks.slide_block_to_target.SlideBlockToTarget`'s. 4 keyposes."""
+itself is :class:`~act3d.sim.tasks.slide_block_to_target.SlideBlockToTarget`'s version 1 (straight to the
+point above the one behind the block; the version peract18's demos, expert rates and checkpoint were
+measured with). 4 keyposes."""
 
 from __future__ import annotations
 
@@ -27,6 +29,8 @@ class SlideBlockToColorTarget(SlideBlockToTarget):
     )
     palette = tuple(TARGET_COLOURS)
     n_targets = 4
+    above_target_first = False
+    expert_version = 1
 
     def reset(self, scene, rng, variation):
         named = self.palette[variation]

@@ -13,6 +13,8 @@ wrong but its position."""
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from act3d.sim.tasks.base import (
@@ -41,6 +43,9 @@ class SlideBlockToTarget(ColourTask):
     expert_version = 3
     #: target squares in the scene; ``target0`` is always the named one
     n_targets = N_TARGETS
+    #: whether the push starts with a keypose above the named target (version 3; subclasses may keep the
+    #: version-1 push of four keyposes)
+    above_target_first: ClassVar[bool] = True
 
     @classmethod
     def objects_xml(cls) -> str:
@@ -71,8 +76,9 @@ class SlideBlockToTarget(ColourTask):
         return [self._push(scene, f"target{i}") for i in range(1, self.n_targets)]
 
     def _push(self, scene, target_body: str):
-        """Keyposes pushing the block onto ``target_body``: home, above the target (home orientation), above
-        the point behind the block, that point, the push's end (push yaw)."""
+        """Keyposes pushing the block onto ``target_body``: home, above the target (home orientation; only
+        with :attr:`above_target_first`), above the point behind the block, that point, the push's end (push
+        yaw)."""
         home, home_quat = scene.ee_pose()
         block = scene.body_pose("block")[0]
         target = scene.body_pose(target_body)[0]
@@ -85,9 +91,10 @@ class SlideBlockToTarget(ColourTask):
         lift = [0, 0, 0.1]
         behind = np.r_[block[:2] - d * (HALF + FINGER + 0.03), z]
         end = np.r_[target[:2] - d * (HALF + FINGER), z]
+        above_target = [keypose(np.r_[target[:2], z] + lift, home_quat, False)] if self.above_target_first else []
         return [
             keypose(home, home_quat, False),
-            keypose(np.r_[target[:2], z] + lift, home_quat, False),
+            *above_target,
             keypose(behind + lift, q, False),
             keypose(behind, q, False),
             keypose(end, q, False, ignore_collisions=True),
