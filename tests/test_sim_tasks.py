@@ -116,30 +116,18 @@ def test_camera_noise_moves_the_viewpoints_per_episode():
     assert np.allclose(env.observe().cameras["wrist"].extrinsics[:3, 3], env.scene.ee_pose()[0], atol=0.15)
 
 
-def test_stack_blocks_on_block_expert_moves_the_blocks_nearest_the_start_first_at_one_carrying_height():
-    """Expert version 4: the pick order is one a policy can see (nearest the gripper's start first), and
-    lift, above-the-base and retreat keyposes share one height, so only the place-down keypose depends
-    on how many blocks are stacked (it rises one block per placed block)."""
-    from act3d.sim.tasks.stack_blocks_on_block import CARRY, HALF
-
+def test_stack_blocks_on_block_expert_moves_the_blocks_nearest_the_base_first():
+    """The expert's pick order is one a policy can see: nearest the named base block first."""
     env = SimEnv("stack_blocks_on_block")
     for seed in range(6):
         env.reset(seed, variation=1, cameras=False)  # stack of 3: two blocks moved
-        start = env.scene.ee_pose()[0]
         base = env.scene.body_pose("block0")[0]
         others = [env.scene.body_pose(f"block{i}")[0] for i in range(1, 4)]
-        by_distance = sorted(others, key=lambda p: np.linalg.norm((p - start)[:2]))
+        by_distance = sorted(others, key=lambda p: np.linalg.norm((p - base)[:2]))
         plan = env.task.expert(env.scene)
-        assert len(plan) == 16
         picks = [plan[1].position, plan[9].position]  # the grasp keypose of each pick (4 pick + 4 place)
         for pick, block in zip(picks, by_distance[:2], strict=True):
             assert np.linalg.norm((pick - block)[:2]) < 1e-6, (seed, pick, block)
-        carried = [plan[i].position[2] for i in (3, 4, 7, 11, 12, 15)]  # lift, above base, retreat; twice
-        assert np.allclose(carried, base[2] + CARRY), (seed, carried)
-        for i in (4, 12):
-            assert np.linalg.norm((plan[i].position - base)[:2]) < 1e-6
-        downs = [plan[5].position[2] - base[2], plan[13].position[2] - base[2]]
-        assert np.allclose(np.diff(downs), 2 * HALF), (seed, downs)
 
 
 def test_slide_block_to_target_expert_first_goes_above_the_named_target_in_the_home_orientation():

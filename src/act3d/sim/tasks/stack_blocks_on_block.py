@@ -1,16 +1,8 @@
 """act3d8's stacking task: stack N blocks (variation: N = 2 or 3) on the block of a named colour.
 (Called ``stack_blocks`` until RLBench's definition took that name for the peract18 suite; demos and
 results recorded before then under ``stack_blocks`` are of this task.) Blocks lie at random yaw;
-each placed block is aligned with the base. 8 keyposes per moved block.
-
-Expert version 4 (version 3, a keypose above the base first, was tried and reverted): the blocks
-nearest the gripper's start position (its home, above the middle of the workspace) are moved first,
-and every block is carried at one height (``CARRY`` above a block's resting centre: lift, above the
-base, retreat), so only the place-down keypose depends on how many blocks are stacked, and that one
-lies on the stack's visible top. Version 2 moved the blocks nearest the base first and lifted,
-approached and retreated higher for each stacked block; in act3d8's run of 2026-12-23 its policy
-failed most at the second block's lift (11 of 75 episodes, the lift height of the first block
-instead) and at the first pick (8 of 75, not the block nearest the base)."""
+each placed block is aligned with the base; the expert moves the blocks nearest the base first.
+8 keyposes per moved block."""
 
 from __future__ import annotations
 
@@ -32,8 +24,6 @@ from act3d.sim.tasks.base import (
 HALF = 0.02
 N_BLOCKS = 4
 COUNTS = (2, 3)
-#: carrying height (m) of the grip site above a block's resting centre: clears a stack of 3 with margin
-CARRY = 0.12 + 2 * HALF * (max(COUNTS) - 1)
 
 
 class StackBlocksOnBlock(Task):
@@ -43,7 +33,7 @@ class StackBlocksOnBlock(Task):
         "put blocks on the {color} block until the stack is {n} high",
     )
     variations = tuple(f"stack of {n}" for n in COUNTS)
-    expert_version = 4
+    expert_version = 2
 
     @classmethod
     def variation_args(cls, variation: int) -> dict:
@@ -64,18 +54,16 @@ class StackBlocksOnBlock(Task):
     def expert(self, scene):
         base, base_quat = scene.body_pose("block0")
         place_yaw = grasp_yaw(yaw_of(base_quat))
-        start = scene.ee_pose()[0]
         out = []
-        # blocks are moved nearest-to-the-gripper's-start first: an order the policy can see (an index
-        # order would be a random choice among identical-looking candidates, which no policy can learn)
+        # blocks are moved nearest-to-the-base first: an order the policy can see (an index order would
+        # be a random choice among identical-looking candidates, which no policy can learn)
         poses = {i: scene.body_pose(f"block{i}") for i in range(1, N_BLOCKS)}
-        order = sorted(poses, key=lambda i: float(np.linalg.norm((poses[i][0] - start)[:2])))
+        order = sorted(poses, key=lambda i: float(np.linalg.norm((poses[i][0] - base)[:2])))
         for k, i in enumerate(order[: self.n - 1], start=1):
             pos, quat = poses[i]
-            out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=CARRY)
+            out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=0.12 + 2 * HALF * k)
             target = base + [0, 0, 2 * HALF * k + 0.004]
-            rise = base[2] + CARRY - target[2]  # from the place-down keypose up to the carrying height
-            out += place_keyposes(target, place_yaw, approach=rise, retreat=rise)
+            out += place_keyposes(target, place_yaw, approach=0.06, retreat=0.06)
         return out
 
     def success(self, scene) -> bool:
