@@ -23,6 +23,7 @@ from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
     ColourTask,
     box_body,
+    fold_angle,
     keypose,
     top_down_quat,
     z_quat,
@@ -84,8 +85,7 @@ class SlideBlockToTarget(ColourTask):
         target = scene.body_pose(target_body)[0]
         d = (target - block)[:2]
         d /= np.linalg.norm(d)
-        yaw = float(np.arctan2(d[1], d[0]))
-        yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2  # fingers side by side across the push
+        yaw = fold_angle(float(np.arctan2(d[1], d[0])), np.pi)  # fingers side by side across the push
         q = top_down_quat(yaw)
         z = TABLE_TOP_Z + 0.03
         lift = [0, 0, 0.1]
