@@ -1,12 +1,22 @@
 """optim.minutes: a run times its warm-up and fits its step count to a wall-clock budget."""
 
+import copy
+import math
+import re
 import shutil
 
 import pytest
 import torch
 from fixtures_train import tiny_config, write_demos
 
-from act3d.train.budget import MARGIN, decision_step, steps_within_budget, validations_between
+from act3d.train.budget import (
+    MARGIN,
+    decision_step,
+    longest_stretch,
+    steps_within_budget,
+    stretched_restart,
+    validations_between,
+)
 from act3d.train.checkpoint import list_checkpoints, read_train_config
 from act3d.train.config import ConfigError, TrainConfig
 from act3d.train.loop import extend_run, keep_decided_steps, resume_config, train
@@ -38,6 +48,28 @@ def test_the_budget_never_goes_past_the_cap_and_a_spent_one_stops_at_the_next_st
     assert steps_within_budget(-20.0, 0.5, 3.0, 10, 500, 100, True) == 11
     with pytest.raises(ValueError, match="step_s"):
         steps_within_budget(10.0, 0.0, 3.0, 10, 500, 100, True)
+
+
+@pytest.mark.parametrize("done,begin,steps,new_steps", [(2500, 1000, 6772, 7900), (5000, 1000, 6772, 6000),
+                                                        (1000, 1000, 6772, 9000), (30, 4, 40, 31)])
+def test_a_stretched_cosine_keeps_the_learning_rate_where_it_is(done, begin, steps, new_steps):
+    """Moving the cosine's end from ``steps`` to ``new_steps`` with the start :func:`stretched_restart`
+    leaves the rate of step ``done`` unchanged, and the new cosine still ends at 0 at ``new_steps``."""
+    restart = stretched_restart(done, begin, steps, new_steps)
+
+    def rate(step, start, end):
+        return 0.5 * (1.0 + math.cos(math.pi * (step - start) / (end - start)))
+
+    assert rate(done, restart, new_steps) == pytest.approx(rate(done, begin, steps), abs=1e-12)
+    assert restart == begin if done == begin else (restart < begin) == (new_steps > steps)
+    assert restart <= done
+    floor = begin // 2  # e.g. the warm-up's end
+    longest = longest_stretch(done, begin, steps, floor)
+    if done > begin:  # the longest stretch starts its cosine at the floor, not before it
+        assert stretched_restart(done, begin, steps, longest) >= floor > stretched_restart(done, begin, steps,
+                                                                                           longest + 1)
+    with pytest.raises(ValueError, match="begin <= done < steps"):
+        stretched_restart(steps, begin, steps, new_steps)
 
 
 @pytest.fixture(scope="module")
@@ -141,6 +173,45 @@ def test_steps_that_slow_down_after_the_decision_stop_at_the_deadline(tmp_path, 
     assert 300.0 - 4 * 25.0 <= spent <= 300.0, spent  # inside the budget, and not long before its end
     assert len(result.losses) == result.step and int(result.checkpoint.name) == result.step
     assert TrainConfig.from_dict(read_train_config(result.checkpoint)).optim.steps == result.step
+
+
+def test_steps_that_speed_up_after_the_decision_are_used_by_deciding_again(tmp_path, demos, monkeypatch, capsys):
+    """Steps 3-4 take 25 s more on the budget's clock, so the decision (step 4) plans about 13 of 40 steps in the
+    5-minute budget; after it the steps are fast, and the validation at step 5 decides again: more steps, with
+    the cosine's start moved back so the learning rate goes on from where it was, inside the budget."""
+    import time
+    import types
+
+    import act3d.train.budget as budget_module
+    import act3d.train.loop as loop_module
+
+    late = [0.0]  # seconds the budget's clock is ahead of the real one
+    ahead = types.SimpleNamespace(perf_counter=lambda: time.perf_counter() + late[0])
+    monkeypatch.setattr(budget_module, "time", ahead)
+    real_step = loop_module.train_step
+
+    def slow_then_fast(model, ddp, optimizer, batch, step, *rest):
+        if step in (2, 3):  # the steps the decision times
+            late[0] += 25.0
+        return real_step(model, ddp, optimizer, batch, step, *rest)
+
+    monkeypatch.setattr(loop_module, "train_step", slow_then_fast)
+    started = time.perf_counter()
+    overrides = (*BUDGETED, "optim.warmup_steps=1", "log.val_every=5", "data.val_fraction=0.25", "optim.minutes=5")
+    result = train(tiny_config(demos, tmp_path / "run", *overrides))
+    spent = ahead.perf_counter() - started  # on the budget's clock
+    out = capsys.readouterr().out
+    first = int(re.search(r"-> optim\.steps=(\d+) \(configured at most 40", out).group(1))
+    assert 10 <= first <= 14, out  # about 9 more steps of 25 s fit in what the decision has left
+    assert "decided again at step 5: " in out and f"optim.steps={first} -> " in out
+    saved = TrainConfig.from_dict(read_train_config(result.checkpoint))
+    assert first < result.step == saved.optim.steps <= 40 and saved.optim.restart_step < 4
+    assert spent <= 300.0
+    decided = copy.deepcopy(saved)
+    decided.optim.steps, decided.optim.restart_step = first, 4  # the schedule of the first decision
+    # the rate of step 5 is the first decision's (up to the start's rounding to a whole step), then decays to 0
+    assert learning_rate(5, saved) == pytest.approx(learning_rate(5, decided), rel=0.05)
+    assert learning_rate(result.step - 1, saved) < 0.01 * saved.optim.lr
 
 
 def test_the_deadline_keeps_the_final_validation_and_two_of_the_last_steps_and_leaves_validations_out(monkeypatch):

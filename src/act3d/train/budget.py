@@ -11,6 +11,14 @@ loading the data count. Every rank uses the slowest rank's timings, so all agree
 in the checkpoints' config: a run resumed after the decision keeps it; one resumed before it decides again,
 timing from the resume.
 
+The run also decides again at each regular validation after the decision (not the final one), from the
+steps timed since the last decision (validations left out) and that validation's time: the host's speed varies
+over a run (one ran 0.83 s per step up to step 1,000 and 0.67 s after it, and its budget, decided once, left 15 of
+87 minutes unused). A new count moves the cosine's start (``restart_step``, :func:`stretched_restart`) so that
+the learning rate of the next step stays where it is and the cosine from ``optim.lr`` now ends at 0 at the new
+count: the rate neither jumps nor restarts; the count stays within the configured ``optim.steps`` and is never
+stretched so far that the cosine would begin inside the warm-up.
+
 After the decision the budget is also a deadline: a run whose steps slow down later (the host's speed varies)
 stops at the first step where what is left of ``optim.minutes`` no longer holds the final validation (the
 decision's validation time) and two more steps (each as long as the last one, or the decision's step time if
@@ -65,6 +73,25 @@ def steps_within_budget(remaining_s: float, step_s: float, val_s: float, done: i
     return max(done + 1, total)
 
 
+def stretched_restart(done: int, begin: int, steps: int, new_steps: int) -> float:
+    """The cosine's start that keeps the learning rate of step ``done`` when its end moves from ``steps`` to
+    ``new_steps``: the cosine from ``lr`` at ``begin`` to 0 at ``steps`` and the one from ``lr`` at the returned
+    step to 0 at ``new_steps`` are at the same fraction of their way at ``done`` (``begin <= done < steps``,
+    ``done < new_steps``; not rounded)."""
+    if not begin <= done < min(steps, new_steps):
+        raise ValueError(f"stretched_restart: needs begin <= done < steps and new_steps (begin={begin}, "
+                         f"done={done}, steps={steps}, new_steps={new_steps})")
+    f = (done - begin) / (steps - begin)
+    return (done - f * new_steps) / (1.0 - f)
+
+
+def longest_stretch(done: int, begin: int, steps: int, floor: int) -> float:
+    """The largest new end whose :func:`stretched_restart` is not before ``floor`` (the warm-up's end); any end
+    when the cosine has not begun yet (``done == begin``)."""
+    f = (done - begin) / (steps - begin)
+    return math.inf if f == 0 else int((done - floor * (1.0 - f)) / f)
+
+
 class StepBudget:
     """Times a run and decides its step count (module docstring). ``started``: ``time.perf_counter()`` when
     ``train`` was called; ``start``: the run's first step; ``decide_at``: :func:`decision_step`."""
@@ -79,6 +106,9 @@ class StepBudget:
         # set by :meth:`decide`, for the deadline: the decision's validation and step times (seconds)
         self.val_s: float | None = None
         self.step_s: float | None = None
+        # (step, time, validation seconds since) of the last decision, for :meth:`redecide`'s step timing
+        self._window: tuple[int, float, float] | None = None
+        self.cap = 0  # the configured optim.steps, set by :meth:`decide`
 
     def _seconds_per_step(self, now: float, done: int) -> float:
         """Seconds per step since the mark, validations passed to :meth:`exclude` left out."""
@@ -96,6 +126,9 @@ class StepBudget:
     def exclude(self, seconds: float) -> None:
         """Leave ``seconds`` (a validation) out of the step timing (the decision's, then the deadline's)."""
         self._excluded += seconds
+        if self._window is not None:
+            step, at, excluded = self._window
+            self._window = (step, at, excluded + seconds)
 
     def decide(self, done: int, val_s: float, cap: int, val_every: int, validating: bool,
                device: torch.device, world: int) -> tuple[int, dict[str, float]]:
@@ -111,6 +144,27 @@ class StepBudget:
         total = steps_within_budget(remaining, step_s, val_s, done, cap, val_every, validating)
         self.val_s, self.step_s = (val_s if validating else 0.0), step_s
         self._mark_at(done, now)
+        self._window, self.cap = (done, now, 0.0), cap
+        return total, {"step_s": step_s, "val_s": val_s, "elapsed_s": elapsed, "remaining_s": remaining}
+
+    def redecide(self, done: int, val_s: float, val_every: int, device: torch.device,
+                 world: int) -> tuple[int, dict[str, float]]:
+        """At a regular validation after :meth:`decide` (that took ``val_s`` seconds and was passed to
+        :meth:`exclude`): the total step count that fits the rest of the budget at the steps' speed since the
+        last decision, at most the decision's ``cap``, and the timings behind it (seconds; the slowest rank's).
+        The caller bounds it further (:func:`longest_stretch`) and moves the cosine (:func:`stretched_restart`)."""
+        if self._window is None:
+            raise RuntimeError("StepBudget.redecide: the budget has not decided yet")
+        now = time.perf_counter()
+        step, at, excluded = self._window
+        step_s = (now - at - excluded) / max(1, done - step)
+        timings = torch.tensor([step_s, val_s, now - self.started], dtype=torch.float64, device=device)
+        if world > 1:
+            dist.all_reduce(timings, op=dist.ReduceOp.MAX)
+        step_s, val_s, elapsed = timings.tolist()
+        remaining = self.seconds * (1.0 - MARGIN) - elapsed
+        total = steps_within_budget(remaining, step_s, val_s, done, self.cap, val_every, True)
+        self.val_s, self.step_s, self._window = val_s, step_s, (done, now, 0.0)
         return total, {"step_s": step_s, "val_s": val_s, "elapsed_s": elapsed, "remaining_s": remaining}
 
     def out_of_time(self, done: int, device: torch.device, world: int) -> bool:

@@ -95,8 +95,9 @@ class OptimConfig:
     off on CPU; "on" forces it on either device; "off" = float32.
     minutes: a wall-clock budget for the whole ``train`` call (feature cache, validations included): after the
     warm-up or a tenth of ``steps`` (the later) the run times itself and sets ``steps`` to what fits, at most
-    the configured ``steps``; the cosine begins there (``restart_step`` is set to it); after that the budget is
-    a deadline too: steps that slow down stop the run early, inside it (:mod:`act3d.train.budget`).
+    the configured ``steps``; the cosine begins there (``restart_step`` is set to it); it decides again at each
+    later regular validation (the cosine's start moved so the rate goes on from where it is); after the decision
+    the budget is a deadline too: steps that slow down stop the run early, inside it (:mod:`act3d.train.budget`).
     None = exactly ``steps``.
     """
 

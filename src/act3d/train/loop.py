@@ -44,7 +44,7 @@ from tqdm import tqdm
 
 from act3d.model import Act3D, act3d_loss
 from act3d.model.precision import use_bf16
-from act3d.train.budget import MARGIN, StepBudget, decision_step
+from act3d.train.budget import MARGIN, StepBudget, decision_step, longest_stretch, stretched_restart
 from act3d.train.checkpoint import (
     checkpoints_dir,
     latest_checkpoint,
@@ -289,7 +289,7 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
     count, seen, tick = 0, 0, time.perf_counter()
     bar = tqdm(total=total, initial=start, unit="step", desc="train", disable=None if d.main else True)
     model.train()
-    batches = iter(t.loader)
+    batches, loader_stop = iter(t.loader), config.optim.steps  # the loader's batches end at loader_stop
     for step in range(start, config.optim.steps):
         if step == total:  # a budget decided fewer steps than the loader holds
             break
@@ -335,10 +335,17 @@ def _run(config: TrainConfig, data: TrainData, ckpt: Path | None, d: DistContext
             total = _decide_steps(budget, val_s, data.val is not None, config, d, done)
             bar.total = total
             bar.refresh()
+        elif budget is not None and val_s > 0 and done < total and budget.decide_at < done:
+            total = _redecide_steps(budget, val_s, config, d, done)
+            bar.total = total
+            bar.refresh()
+            if total > loader_stop:  # the loader ends at the step count it was built for
+                del batches
+                batches, loader_stop = iter(step_loader(config, data, caches[0], d, done, t.misses)), total
         if val_s > 0 and config.data.keypose_focus is not None and done < total:
             t.misses = from_main(keypose_misses(result.val_metrics), d)
             del batches  # its workers stop; the next steps are drawn with the new weights
-            batches = iter(step_loader(config, data, caches[0], d, done, t.misses))
+            batches, loader_stop = iter(step_loader(config, data, caches[0], d, done, t.misses)), total
             if d.main:
                 tqdm.write(_focus_summary(t.misses, config.data.keypose_focus))
         if done % config.checkpoint.every == 0 or done == total:
@@ -371,6 +378,28 @@ def _decide_steps(budget: StepBudget, val_s: float, validating: bool, config: Tr
         tqdm.write(f"act3d train: budget optim.minutes={config.optim.minutes:g}: {timings['elapsed_s']:.0f} s spent "
                    f"by step {done}, {timings['step_s']:.3f} s per step, {timings['val_s']:.0f} s per validation "
                    f"-> optim.steps={total} (configured at most {cap}; {MARGIN:.0%} of the budget kept as margin)")
+    return total
+
+
+def _redecide_steps(budget: StepBudget, val_s: float, config: TrainConfig, d: DistContext, done: int) -> int:
+    """At a regular validation after the budget's decision (``val_s`` seconds): decide the step count again and
+    move the cosine's start so that the learning rate goes on from where it is (:mod:`act3d.train.budget`); sets
+    ``config.optim.steps`` and ``config.optim.restart_step`` (so the checkpoints save them); returns the count."""
+    o = config.optim
+    old_total, lr = o.steps, learning_rate(done, config)
+    total, timings = budget.redecide(done, val_s, config.log.val_every, d.device, d.world)
+    if o.schedule == "cosine":
+        begin = max(o.warmup_steps, o.restart_step)
+        # never stretched so far that the cosine would begin inside the warm-up (the current count always fits)
+        total = max(done + 1, min(total, max(o.steps, longest_stretch(done, begin, o.steps, o.warmup_steps))))
+        if total != old_total:
+            o.restart_step = min(done, max(o.warmup_steps, round(stretched_restart(done, begin, o.steps, total))))
+    o.steps = total
+    if d.main and total != old_total:
+        tqdm.write(f"act3d train: budget optim.minutes={o.minutes:g} decided again at step {done}: "
+                   f"{timings['step_s']:.3f} s per step since the last decision, {timings['val_s']:.0f} s per "
+                   f"validation, {timings['elapsed_s']:.0f} s spent -> optim.steps={old_total} -> {total}, the "
+                   f"learning rate going on from {lr:.2e} (its cosine now from step {o.restart_step})")
     return total
 
 
