@@ -2,14 +2,7 @@
 (Called ``stack_blocks`` until RLBench's definition took that name for the peract18 suite; demos and
 results recorded before then under ``stack_blocks`` are of this task.) Blocks lie at random yaw;
 each placed block is aligned with the base; the expert moves the blocks nearest the base first.
-8 keyposes per moved block.
-
-Expert version 5 (versions 3 and 4 were tried in whole-benchmark runs and reverted, README): every
-block is lifted to one height (``LIFT`` above its resting centre), and the keypose above the base
-lies a fixed distance above the stack's visible top, lower than the lift. Version 2 lifted 4 cm
-higher per stacked block, a height the policy has to count, and its policy failed 10 of 75 episodes
-at the second block's lift with the first block's height; version 4 carried every block at the lift
-height, so lift and above-base differed only across the table, and its policy lost the stage there."""
+8 keyposes per moved block."""
 
 from __future__ import annotations
 
@@ -31,10 +24,6 @@ from act3d.sim.tasks.base import (
 HALF = 0.02
 N_BLOCKS = 4
 COUNTS = (2, 3)
-#: lift height (m) of the grip site above a picked block's resting centre, the same for every block
-LIFT = 0.2
-#: height (m) of the keypose above the base over the place-down keypose, and of the retreat after release
-ABOVE = 0.06
 
 
 class StackBlocksOnBlock(Task):
@@ -44,7 +33,7 @@ class StackBlocksOnBlock(Task):
         "put blocks on the {color} block until the stack is {n} high",
     )
     variations = tuple(f"stack of {n}" for n in COUNTS)
-    expert_version = 5
+    expert_version = 2  # versions 3 and 4 were tried in whole-benchmark runs, reverted (README); next: 5
 
     @classmethod
     def variation_args(cls, variation: int) -> dict:
@@ -72,9 +61,9 @@ class StackBlocksOnBlock(Task):
         order = sorted(poses, key=lambda i: float(np.linalg.norm((poses[i][0] - base)[:2])))
         for k, i in enumerate(order[: self.n - 1], start=1):
             pos, quat = poses[i]
-            out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=LIFT)
+            out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=0.12 + 2 * HALF * k)
             target = base + [0, 0, 2 * HALF * k + 0.004]
-            out += place_keyposes(target, place_yaw, approach=ABOVE, retreat=ABOVE)
+            out += place_keyposes(target, place_yaw, approach=0.06, retreat=0.06)
         return out
 
     def success(self, scene) -> bool:
