@@ -33,7 +33,7 @@ class StackBlocksOnBlock(Task):
         "put blocks on the {color} block until the stack is {n} high",
     )
     variations = tuple(f"stack of {n}" for n in COUNTS)
-    expert_version = 2  # versions 3 and 4 were tried in whole-benchmark runs, reverted (README); next: 5
+    expert_version = 2  # versions 3, 4 and 5 were tried in whole-benchmark runs, reverted (README); next: 6
 
     @classmethod
     def variation_args(cls, variation: int) -> dict:
