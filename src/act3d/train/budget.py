@@ -130,12 +130,10 @@ class StepBudget:
             step, at, excluded = self._window
             self._window = (step, at, excluded + seconds)
 
-    def decide(self, done: int, val_s: float, cap: int, val_every: int, validating: bool,
-               device: torch.device, world: int) -> tuple[int, dict[str, float]]:
-        """At ``done == decide_at``, after the validation there that took ``val_s`` seconds (and was passed to
-        :meth:`exclude`): the total step count, and the timings behind it (seconds; the slowest rank's)."""
-        now = time.perf_counter()
-        step_s = self._seconds_per_step(now, done)
+    def _fit(self, now: float, done: int, step_s: float, val_s: float, cap: int, val_every: int, validating: bool,
+             device: torch.device, world: int) -> tuple[int, dict[str, float]]:
+        """The largest total step count that fits the rest of the budget (less the margin) at this rank's
+        ``step_s`` and ``val_s`` (seconds) or a slower rank's, at most ``cap``, and the timings behind it."""
         timings = torch.tensor([step_s, val_s, now - self.started], dtype=torch.float64, device=device)
         if world > 1:
             dist.all_reduce(timings, op=dist.ReduceOp.MAX)
@@ -143,9 +141,18 @@ class StepBudget:
         remaining = self.seconds * (1.0 - MARGIN) - elapsed
         total = steps_within_budget(remaining, step_s, val_s, done, cap, val_every, validating)
         self.val_s, self.step_s = (val_s if validating else 0.0), step_s
-        self._mark_at(done, now)
-        self._window, self.cap = (done, now, 0.0), cap
+        self._window = (done, now, 0.0)
         return total, {"step_s": step_s, "val_s": val_s, "elapsed_s": elapsed, "remaining_s": remaining}
+
+    def decide(self, done: int, val_s: float, cap: int, val_every: int, validating: bool,
+               device: torch.device, world: int) -> tuple[int, dict[str, float]]:
+        """At ``done == decide_at``, after the validation there that took ``val_s`` seconds (and was passed to
+        :meth:`exclude`): the total step count, and the timings behind it (seconds; the slowest rank's)."""
+        now = time.perf_counter()
+        step_s = self._seconds_per_step(now, done)
+        self._mark_at(done, now)
+        self.cap = cap
+        return self._fit(now, done, step_s, val_s, cap, val_every, validating, device, world)
 
     def redecide(self, done: int, val_s: float, val_every: int, device: torch.device,
                  world: int) -> tuple[int, dict[str, float]]:
@@ -158,14 +165,7 @@ class StepBudget:
         now = time.perf_counter()
         step, at, excluded = self._window
         step_s = (now - at - excluded) / max(1, done - step)
-        timings = torch.tensor([step_s, val_s, now - self.started], dtype=torch.float64, device=device)
-        if world > 1:
-            dist.all_reduce(timings, op=dist.ReduceOp.MAX)
-        step_s, val_s, elapsed = timings.tolist()
-        remaining = self.seconds * (1.0 - MARGIN) - elapsed
-        total = steps_within_budget(remaining, step_s, val_s, done, self.cap, val_every, True)
-        self.val_s, self.step_s, self._window = val_s, step_s, (done, now, 0.0)
-        return total, {"step_s": step_s, "val_s": val_s, "elapsed_s": elapsed, "remaining_s": remaining}
+        return self._fit(now, done, step_s, val_s, self.cap, val_every, True, device, world)
 
     def out_of_time(self, done: int, device: torch.device, world: int) -> bool:
         """Call after each step past :meth:`decide` with the steps done: whether what is left of the budget no

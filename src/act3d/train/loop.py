@@ -393,7 +393,7 @@ def _redecide_steps(budget: StepBudget, val_s: float, config: TrainConfig, d: Di
         # never stretched so far that the cosine would begin inside the warm-up (the current count always fits)
         total = max(done + 1, min(total, max(o.steps, longest_stretch(done, begin, o.steps, o.warmup_steps))))
         if total != old_total:
-            o.restart_step = min(done, max(o.warmup_steps, round(stretched_restart(done, begin, o.steps, total))))
+            o.restart_step = max(o.warmup_steps, round(stretched_restart(done, begin, o.steps, total)))
     o.steps = total
     if d.main and total != old_total:
         tqdm.write(f"act3d train: budget optim.minutes={o.minutes:g} decided again at step {done}: "
