@@ -135,6 +135,57 @@ def test_slide_pushing_toward_the_other_target_is_wrong_object():
     assert judged(expert, distractors)["category"] == "out_of_keyposes"
 
 
+def test_stacking_another_block_than_the_experts_is_judged_on_the_plan_it_follows():
+    """Any non-base block stacks: a policy taking another block first follows an equivalent plan and is judged
+    where it leaves that plan, not as a wrong object at its first keypose; going for the base block still is."""
+    env = SimEnv("stack_blocks_on_block")
+    env.reset(SEED, 1, cameras=False)  # stack of 3: two of the three other blocks, in either order
+    task = "stack_blocks_on_block"
+    expert, objects = env.task.expert(env.scene), object_points(task, env.scene)
+    equivalents = env.task.equivalent_experts(env.scene)
+    base = env.scene.body_pose("block0")[0]
+    env.close()
+    assert len(equivalents) == 5 and all(len(p) == len(expert) for p in equivalents)
+    firsts = {tuple(np.round(p[1].position[:2], 6)) for p in [expert, *equivalents]}
+    assert len(firsts) == 3 and all(np.linalg.norm(np.array(f) - base[:2]) > 0.05 for f in firsts)
+
+    # the expert's two blocks in the other order
+    other = next(p for p in equivalents if np.allclose(p[1].position, expert[9].position)
+                 and np.allclose(p[9].position, expert[1].position))
+    plan = 1 + equivalents.index(other)
+    # the other block's whole pick and place, then the next grasp 3 cm off: a position error at keypose 10
+    keyposes = list(other[:10]) + [moved(other[10], offset=(0.03, 0.0, 0.0))]
+
+    def judged(keyposes, equivalents):
+        return categorise(task, expert, objects, keyposes, [None] * len(keyposes), (), equivalents)
+
+    got = judged(keyposes, equivalents)
+    assert (got["category"], got["keypose"], got["expert_keypose"], got["plan"]) == ("position", 10, 10, plan)
+    # without the equivalent plans, the expert's keyposes are walked alone: the pick of its second block (taken
+    # first) skips ahead to keypose 12, and the first place-down is judged against the second one, 4 cm higher
+    got = judged(keyposes, ())
+    assert (got["category"], got["keypose"], got["expert_keypose"], got["plan"]) == ("position", 4, 12, 0)
+    assert got["position_error"] == pytest.approx(0.04)
+    # down onto the base block instead of a block to pick: no plan goes there
+    onto_base = [expert[0], moved(expert[1], position=base)]
+    assert judged(onto_base, equivalents)["category"] == "wrong_object"
+    assert judged(other, equivalents)["category"] == "out_of_keyposes"
+    with pytest.raises(ValueError, match="equivalent_experts"):
+        judged(keyposes, [[]])
+
+
+def test_rlbench_stack_blocks_lists_every_other_order_of_the_named_blocks():
+    env = SimEnv("stack_blocks")
+    for variation in (0, 1):  # stacks of 2 and 3 of the four named blocks
+        env.reset(SEED, variation, cameras=False)
+        expert, equivalents = env.task.expert(env.scene), env.task.equivalent_experts(env.scene)
+        n = 2 + variation
+        assert len(equivalents) == {2: 12, 3: 24}[n] - 1
+        orders = {tuple(tuple(np.round(p[6 * j].position[:2], 6)) for j in range(n)) for p in [expert, *equivalents]}
+        assert len(orders) == len(equivalents) + 1  # all distinct
+    env.close()
+
+
 def test_episode_ending_right_after_a_match_is_out_of_keyposes(episode):
     expert, _ = episode("pick_and_lift")
     got = category("pick_and_lift", episode, expert[:2])

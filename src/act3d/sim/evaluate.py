@@ -70,7 +70,7 @@ def _episode(job: tuple[str, int, int]) -> dict:
     start = time.perf_counter()
     obs = env.reset(seed, variation, cameras=with_cameras)
     expert, objects = env.task.expert(env.scene), object_points(task, env.scene)
-    distractors = env.task.distractor_experts(env.scene)
+    distractors, equivalents = env.task.distractor_experts(env.scene), env.task.equivalent_experts(env.scene)
     if hasattr(policy, "reset"):
         policy.reset()
     frames, keyposes, results = [], [], []
@@ -107,7 +107,8 @@ def _episode(job: tuple[str, int, int]) -> dict:
         "keyposes": len(keyposes), "planner_failures": sum(r in PLANNER_FAILURES for r in reasons),
         "failure_reasons": reasons, "backed_off": sum(r.backoff > 0 for r in results), "stop": stop,
         "failure": None if env.success else categorise(
-            task, expert, objects, keyposes, [None if r.success else r.reason for r in results], distractors),
+            task, expert, objects, keyposes, [None if r.success else r.reason for r in results], distractors,
+            equivalents),
         "seconds": {k: round(v, 3) for k, v in seconds.items()},
     }
     if shared("video_dir") is not None and frames:

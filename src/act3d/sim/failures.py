@@ -25,6 +25,11 @@ Rules (metres, radians):
   failed on it.
 - No decisive keypose (every expert keypose was matched, or the episode ended right after the last
   match): ``out_of_keyposes``.
+- Tasks with interchangeable choices (e.g. which block to stack first) list the other ways to solve the
+  episode (:meth:`act3d.sim.tasks.base.Task.equivalent_experts`); the walk is done against each of them and
+  the expert's own keyposes, and the episode is judged against the one that the most keyposes matched (among
+  those tied, the one whose next keypose lies nearest the decisive keypose; then the expert's own), so taking another
+  block than the expert's is not by itself a ``wrong_object``. The result's ``plan`` says which was followed.
 
 Model-free: the simulator never imports :mod:`act3d.model`.
 """
@@ -208,38 +213,70 @@ def _nearer_a_distractor(kp: Keypose, expected: Keypose, distractor_experts: Seq
                for alt in distractor_experts)
 
 
+def _walk(rules: TaskRules, plan: Sequence[Keypose], keyposes: Sequence[Keypose],
+          reasons: Sequence[str | None]) -> tuple[int, int, int]:
+    """(k, last_move, matched): how far the executed ``keyposes`` matched ``plan`` (module docstring), the index
+    of the keypose that last moved the pointer (-1: none did) and how many keyposes moved it."""
+    k, last_move, matched = 0, -1, 0
+    for i, (kp, reason) in enumerate(zip(keyposes, reasons, strict=True)):
+        if reason is not None or k >= len(plan) or not _valid(kp):
+            continue
+        j = next((j for j in range(k, len(plan)) if _matches(rules, kp, plan[j])), None)
+        if j is not None:
+            k, last_move, matched = j + 1, i, matched + 1
+    return k, last_move, matched
+
+
+def _decisive(rules: TaskRules, plan: Sequence[Keypose], keyposes: Sequence[Keypose], k: int,
+              last_move: int) -> int | None:
+    """Index of the decisive keypose after ``last_move`` against ``plan[k]`` (None: there is none)."""
+    later = list(range(last_move + 1, len(keyposes)))
+    if k >= len(plan) or not later:
+        return None
+    fresh = [i for i in later if not (k > 0 and _valid(keyposes[i]) and _matches(rules, keyposes[i], plan[k - 1]))]
+    return (fresh or later)[0]
+
+
 def categorise(
     task: str, expert: Sequence[Keypose], objects: dict[str, np.ndarray], keyposes: Sequence[Keypose],
     reasons: Sequence[str | None], distractor_experts: Sequence[Sequence[Keypose]] = (),
+    equivalent_experts: Sequence[Sequence[Keypose]] = (),
 ) -> dict:
     """The category of a failed episode (rules in the module docstring).
 
     expert: the expert's keyposes for the episode. objects: :func:`object_points` at reset.
     keyposes: the executed policy keyposes, in order; reasons: each one's execution failure (None = ok).
     distractor_experts: the task's :meth:`~act3d.sim.tasks.base.Task.distractor_experts` at reset.
-    Returns ``{"category", "keypose" (index into keyposes, or None), "expert_keypose" (k),
-    "position_error" (m), "rotation_error" (degrees)}``; errors are None where not measured.
+    equivalent_experts: the task's :meth:`~act3d.sim.tasks.base.Task.equivalent_experts` at reset.
+    Returns ``{"category", "keypose" (index into keyposes, or None), "expert_keypose" (k), "plan" (0: the
+    expert's keyposes, i: ``equivalent_experts[i - 1]``), "position_error" (m), "rotation_error" (degrees)}``;
+    errors are None where not measured.
     """
     if len(keyposes) != len(reasons):
         raise ValueError(f"reasons: {len(reasons)} for {len(keyposes)} keyposes")
-    if not expert:
-        raise ValueError("expert: no keyposes")
+    if not expert or any(not plan for plan in equivalent_experts):
+        raise ValueError("expert: no keyposes" if not expert else "equivalent_experts: a plan has no keyposes")
     rules = rules_for(task)
-    k, last_move = 0, -1
-    for i, (kp, reason) in enumerate(zip(keyposes, reasons, strict=True)):
-        if reason is not None or k >= len(expert) or not _valid(kp):
-            continue
-        j = next((j for j in range(k, len(expert)) if _matches(rules, kp, expert[j])), None)
-        if j is not None:
-            k, last_move = j + 1, i
-    out = {"category": "out_of_keyposes", "keypose": None, "expert_keypose": min(k, len(expert) - 1),
+    plans = [expert, *equivalent_experts]
+    walks = [_walk(rules, plan, keyposes, reasons) for plan in plans]
+
+    def off(p: int) -> float:  # how far plan p's decisive keypose lies from the plan's next keypose
+        k, last_move, _ = walks[p]
+        i = _decisive(rules, plans[p], keyposes, k, last_move)
+        if i is None or not _valid(keyposes[i]):
+            return np.inf
+        return float(np.linalg.norm(np.asarray(keyposes[i].position, float) - np.asarray(plans[p][k].position, float)))
+
+    # the plan the most keyposes matched; among those, the one whose next keypose lies nearest the decisive
+    # keypose; then the first, so the expert's own keyposes where nothing tells them apart
+    plan = min(range(len(plans)), key=lambda p: (-walks[p][2], off(p), p))
+    e_plan, (k, last_move, _) = plans[plan], walks[plan]
+    out = {"category": "out_of_keyposes", "keypose": None, "expert_keypose": min(k, len(e_plan) - 1), "plan": plan,
            "position_error": None, "rotation_error": None}
-    later = list(range(last_move + 1, len(keyposes)))
-    if k >= len(expert) or not later:
+    i = _decisive(rules, e_plan, keyposes, k, last_move)
+    if i is None:
         return out
-    fresh = [i for i in later if not (k > 0 and _valid(keyposes[i]) and _matches(rules, keyposes[i], expert[k - 1]))]
-    i = (fresh or later)[0]
-    kp, e = keyposes[i], expert[k]
+    kp, e = keyposes[i], e_plan[k]
     out["keypose"] = i
     if not _valid(kp):
         out["category"] = "invalid_keypose"

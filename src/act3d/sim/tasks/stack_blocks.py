@@ -12,6 +12,8 @@ fits the evaluation's 25-keypose budget): above it, down, close, lift, down onto
 
 from __future__ import annotations
 
+from itertools import permutations
+
 import numpy as np
 
 from act3d.sim.tasks.base import (
@@ -70,13 +72,27 @@ class StackBlocks(Task):
         return args
 
     def expert(self, scene):
+        return self._moves(scene, self._expert_order(scene))
+
+    def equivalent_experts(self, scene):
+        """The same moves with every other choice and order of n of the named colour's blocks."""
+        own = tuple(self._expert_order(scene))
+        return [self._moves(scene, list(order)) for order in permutations(range(N_NAMED), self.n) if order != own]
+
+    def _expert_order(self, scene) -> list[int]:
+        """Body indices of the named blocks the expert moves, in order: nearest the square first."""
+        square = scene.body_pose("square")[0]
+        by_distance = sorted(range(N_NAMED),
+                             key=lambda i: float(np.linalg.norm((scene.body_pose(f"block{i}")[0] - square)[:2])))
+        return by_distance[: self.n]
+
+    def _moves(self, scene, order: list[int]) -> list:
+        """Keyposes moving the named blocks ``order`` (body indices) onto the square, in that order."""
         square, square_quat = scene.body_pose("square")
         place_yaw = grasp_yaw(yaw_of(square_quat))
-        poses = {i: scene.body_pose(f"block{i}") for i in range(N_NAMED)}
-        order = sorted(poses, key=lambda i: float(np.linalg.norm((poses[i][0] - square)[:2])))
         out = []
-        for level, i in enumerate(order[: self.n]):
-            pos, quat = poses[i]
+        for level, i in enumerate(order):
+            pos, quat = scene.body_pose(f"block{i}")
             out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=0.12 + 2 * HALF * level)
             target = np.r_[square[:2], TABLE_TOP_Z + HALF + 2 * HALF * level + 0.004]
             # no approach above the stack, and no retreat until the next pick: 6 keyposes per block keep

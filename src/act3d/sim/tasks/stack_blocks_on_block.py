@@ -14,6 +14,8 @@ and above-base differed only across the table, and its policy lost the stage the
 
 from __future__ import annotations
 
+from itertools import permutations
+
 import numpy as np
 
 from act3d.sim.tasks.base import (
@@ -64,16 +66,29 @@ class StackBlocksOnBlock(Task):
         return {"n": self.n, "color": colors[0]}
 
     def expert(self, scene):
+        return self._moves(scene, self._expert_order(scene))
+
+    def equivalent_experts(self, scene):
+        """The same moves with every other choice and order of the n - 1 blocks (any non-base block stacks)."""
+        own = tuple(self._expert_order(scene))
+        return [self._moves(scene, list(order)) for order in permutations(range(1, N_BLOCKS), self.n - 1)
+                if order != own]
+
+    def _expert_order(self, scene) -> list[int]:
+        """Body indices of the blocks the expert moves, in order: nearest the gripper's start first, an order
+        the policy can see (an index order would be a random choice among identical-looking candidates)."""
+        start = scene.ee_pose()[0]
+        by_distance = sorted(range(1, N_BLOCKS),
+                             key=lambda i: float(np.linalg.norm((scene.body_pose(f"block{i}")[0] - start)[:2])))
+        return by_distance[: self.n - 1]
+
+    def _moves(self, scene, order: list[int]) -> list:
+        """Pick and place keyposes moving the blocks ``order`` (body indices) onto the base, in that order."""
         base, base_quat = scene.body_pose("block0")
         place_yaw = grasp_yaw(yaw_of(base_quat))
-        start = scene.ee_pose()[0]
         out = []
-        # blocks are moved nearest-to-the-gripper's-start first: an order the policy can see (an index
-        # order would be a random choice among identical-looking candidates, which no policy can learn)
-        poses = {i: scene.body_pose(f"block{i}") for i in range(1, N_BLOCKS)}
-        order = sorted(poses, key=lambda i: float(np.linalg.norm((poses[i][0] - start)[:2])))
-        for k, i in enumerate(order[: self.n - 1], start=1):
-            pos, quat = poses[i]
+        for k, i in enumerate(order, start=1):
+            pos, quat = scene.body_pose(f"block{i}")
             out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=LIFT)
             target = base + [0, 0, 2 * HALF * k + 0.004]
             out += place_keyposes(target, place_yaw, approach=ABOVE, retreat=ABOVE)
