@@ -116,37 +116,18 @@ def test_camera_noise_moves_the_viewpoints_per_episode():
     assert np.allclose(env.observe().cameras["wrist"].extrinsics[:3, 3], env.scene.ee_pose()[0], atol=0.15)
 
 
-def test_stack_blocks_on_block_expert_moves_the_blocks_nearest_the_grippers_start_first():
-    """The expert's pick order is one a policy can see: nearest the gripper's start position (its home) first."""
+def test_stack_blocks_on_block_expert_moves_the_blocks_nearest_the_base_first():
+    """The expert's pick order is one a policy can see: nearest the named base block first."""
     env = SimEnv("stack_blocks_on_block")
     for seed in range(6):
         env.reset(seed, variation=1, cameras=False)  # stack of 3: two blocks moved
-        start = env.scene.ee_pose()[0]
+        base = env.scene.body_pose("block0")[0]
         others = [env.scene.body_pose(f"block{i}")[0] for i in range(1, 4)]
-        by_distance = sorted(others, key=lambda p: np.linalg.norm((p - start)[:2]))
+        by_distance = sorted(others, key=lambda p: np.linalg.norm((p - base)[:2]))
         plan = env.task.expert(env.scene)
         picks = [plan[1].position, plan[9].position]  # the grasp keypose of each pick (4 pick + 4 place)
         for pick, block in zip(picks, by_distance[:2], strict=True):
             assert np.linalg.norm((pick - block)[:2]) < 1e-6, (seed, pick, block)
-
-
-def test_stack_blocks_on_block_expert_lifts_every_block_to_one_height_above_the_visible_stack():
-    """Each lift ends LIFT above the picked block's resting centre (no count of stacked blocks in it); the
-    keypose above the base lies ABOVE over the place-down keypose, which rises one block per placed block, and
-    lower than the lift, so lift and above-base differ in height as well as across the table."""
-    from act3d.sim.tasks.stack_blocks_on_block import ABOVE, HALF, LIFT
-
-    env = SimEnv("stack_blocks_on_block")
-    for seed in range(4):
-        env.reset(seed, variation=1, cameras=False)  # stack of 3: two blocks moved
-        base = env.scene.body_pose("block0")[0]
-        plan = env.task.expert(env.scene)
-        for k in (1, 2):  # keyposes of block k: 8k-8 .. 8k-1 (4 pick, then 4 place)
-            grasp, lift, above, down = (plan[8 * k - 8 + j].position for j in (1, 3, 4, 5))
-            assert lift[2] - grasp[2] == pytest.approx(LIFT), (seed, k)
-            assert down[2] - base[2] == pytest.approx(2 * HALF * k + 0.004), (seed, k)
-            assert above[2] - down[2] == pytest.approx(ABOVE), (seed, k)
-            assert lift[2] - above[2] > 0.04, (seed, k)
 
 
 def test_slide_block_to_target_expert_first_goes_above_the_named_target_in_the_home_orientation():

@@ -1,16 +1,8 @@
 """act3d8's stacking task: stack N blocks (variation: N = 2 or 3) on the block of a named colour.
 (Called ``stack_blocks`` until RLBench's definition took that name for the peract18 suite; demos and
 results recorded before then under ``stack_blocks`` are of this task.) Blocks lie at random yaw;
-each placed block is aligned with the base. 8 keyposes per moved block.
-
-Expert version 6 (versions 3, 4 and 5 were tried in whole-benchmark runs and reverted, README): the
-blocks nearest the gripper's start position (its home, above the middle of the workspace) are moved
-first, as in version 4, whose policy halved version 2's wrong-block picks (nearest the base first);
-every block is lifted to one height (``LIFT`` above its resting centre) and the keypose above the base
-lies ``ABOVE`` over the place-down keypose on the stack's visible top, lower than the lift, as in
-version 5, whose policy no longer failed at the second block's lift. Version 2 lifted 4 cm higher per
-stacked block, a height the policy has to count; version 4 carried every block at one height, so lift
-and above-base differed only across the table, and its policy lost the stage there."""
+each placed block is aligned with the base; the expert moves the blocks nearest the base first.
+8 keyposes per moved block."""
 
 from __future__ import annotations
 
@@ -34,10 +26,6 @@ from act3d.sim.tasks.base import (
 HALF = 0.02
 N_BLOCKS = 4
 COUNTS = (2, 3)
-#: lift height (m) of the grip site above a picked block's resting centre, the same for every block
-LIFT = 0.2
-#: height (m) of the keypose above the base over the place-down keypose, and of the retreat after release
-ABOVE = 0.06
 
 
 class StackBlocksOnBlock(Task):
@@ -47,7 +35,7 @@ class StackBlocksOnBlock(Task):
         "put blocks on the {color} block until the stack is {n} high",
     )
     variations = tuple(f"stack of {n}" for n in COUNTS)
-    expert_version = 6
+    expert_version = 2  # versions 3, 4, 5 and 6 were tried in whole-benchmark runs, reverted (README); next: 7
 
     @classmethod
     def variation_args(cls, variation: int) -> dict:
@@ -75,23 +63,24 @@ class StackBlocksOnBlock(Task):
                 if order != own]
 
     def _expert_order(self, scene) -> list[int]:
-        """Body indices of the blocks the expert moves, in order: nearest the gripper's start first, an order
-        the policy can see (an index order would be a random choice among identical-looking candidates)."""
-        start = scene.ee_pose()[0]
+        """Body indices of the blocks the expert moves, in order: nearest the base first, an order the policy
+        can see (an index order would be a random choice among identical-looking candidates)."""
+        base = scene.body_pose("block0")[0]
         by_distance = sorted(range(1, N_BLOCKS),
-                             key=lambda i: float(np.linalg.norm((scene.body_pose(f"block{i}")[0] - start)[:2])))
+                             key=lambda i: float(np.linalg.norm((scene.body_pose(f"block{i}")[0] - base)[:2])))
         return by_distance[: self.n - 1]
 
     def _moves(self, scene, order: list[int]) -> list:
-        """Pick and place keyposes moving the blocks ``order`` (body indices) onto the base, in that order."""
+        """Pick and place keyposes moving the blocks ``order`` (body indices) onto the base, in that order; the
+        lift, the approach above the base and the retreat rise one block height per block already stacked."""
         base, base_quat = scene.body_pose("block0")
         place_yaw = grasp_yaw(yaw_of(base_quat))
         out = []
         for k, i in enumerate(order, start=1):
             pos, quat = scene.body_pose(f"block{i}")
-            out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=LIFT)
+            out += pick_keyposes(pos, grasp_yaw(yaw_of(quat)), lift=0.12 + 2 * HALF * k)
             target = base + [0, 0, 2 * HALF * k + 0.004]
-            out += place_keyposes(target, place_yaw, approach=ABOVE, retreat=ABOVE)
+            out += place_keyposes(target, place_yaw, approach=0.06, retreat=0.06)
         return out
 
     def success(self, scene) -> bool:
