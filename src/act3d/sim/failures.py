@@ -121,8 +121,9 @@ RULES: dict[str, TaskRules] = {
 #: One line per category, for reports.
 DEFINITIONS = {
     "wrong_object": "the decisive keypose went to a different object than the expert's keypose (the nearest "
-                    f"object of interest within {100 * OBJECT_RADIUS:.0f} cm of each position differs), or nearer the "
-                    "keypose the expert would have issued had a distractor been the named object (e.g. "
+                    f"object of interest within {100 * OBJECT_RADIUS:.0f} cm of each position differs; where blocks "
+                    "are interchangeable, the expert's keyposes in the order of blocks the policy followed), or nearer "
+                    "the keypose the expert would have issued had a distractor been the named object (e.g. "
                     "slide_block_to_target's point behind the block, opposite the other target)",
     "position": "the decisive keypose's position was off the expert's by more than the task's tolerance ("
                 + ", ".join(f"{t} {100 * r.position_tol:.1f} cm" for t, r in RULES.items()) + ")",
