@@ -260,21 +260,22 @@ def categorise(
     rules = rules_for(task)
     plans = [expert, *equivalent_experts]
     walks = [_walk(rules, plan, keyposes, reasons) for plan in plans]
+    decisive = [_decisive(rules, plan, keyposes, k, last_move)
+                for plan, (k, last_move, _) in zip(plans, walks, strict=True)]
 
     def off(p: int) -> float:  # how far plan p's decisive keypose lies from the plan's next keypose
-        k, last_move, _ = walks[p]
-        i = _decisive(rules, plans[p], keyposes, k, last_move)
+        i = decisive[p]
         if i is None or not _valid(keyposes[i]):
             return np.inf
-        return float(np.linalg.norm(np.asarray(keyposes[i].position, float) - np.asarray(plans[p][k].position, float)))
+        next_position = np.asarray(plans[p][walks[p][0]].position, float)
+        return float(np.linalg.norm(np.asarray(keyposes[i].position, float) - next_position))
 
     # the plan the most keyposes matched; among those, the one whose next keypose lies nearest the decisive
     # keypose; then the first, so the expert's own keyposes where nothing tells them apart
     plan = min(range(len(plans)), key=lambda p: (-walks[p][2], off(p), p))
-    e_plan, (k, last_move, _) = plans[plan], walks[plan]
+    e_plan, (k, _, _), i = plans[plan], walks[plan], decisive[plan]
     out = {"category": "out_of_keyposes", "keypose": None, "expert_keypose": min(k, len(e_plan) - 1), "plan": plan,
            "position_error": None, "rotation_error": None}
-    i = _decisive(rules, e_plan, keyposes, k, last_move)
     if i is None:
         return out
     kp, e = keyposes[i], e_plan[k]
