@@ -203,7 +203,7 @@ class Task:
     def equivalent_experts(self, scene: Scene) -> list[list[Keypose]]:
         """Other keypose lists that solve the episode as well as :meth:`expert`, e.g. the same moves in
         another order of interchangeable objects (called after reset; for :mod:`act3d.sim.failures`, which
-        follows whichever one the policy's keyposes match furthest). Empty by default: one way to solve it."""
+        judges an episode on the one that the most of its keyposes matched). Empty by default: one way to solve it."""
         return []
 
     def success(self, scene: Scene) -> bool:
