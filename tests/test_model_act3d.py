@@ -216,11 +216,14 @@ def test_ablation_switches_build_and_run():
     torch.manual_seed(0)
     for overrides in (dict(weight_tying=False), dict(fine_context="global_coarse"),
                       dict(num_stages=2, ball_diameters=(0.16,)), dict(regress_offset=True),
-                      dict(num_stages=4, ball_diameters=(0.16, 0.04, 0.01), num_ghost_points_eval=400)):
+                      dict(num_stages=4, ball_diameters=(0.16, 0.04, 0.01), num_ghost_points_eval=400),
+                      dict(rotation_bins=72)):
         model = Act3D(small_config(**overrides))
         out = run(model, random_inputs())
         assert len(out.stages) == model.config.num_stages
         assert out.position.shape == (B, 3) and torch.allclose(out.quat.norm(dim=-1), torch.ones(B))
+        bins = model.config.rotation_bins
+        assert (out.rotation_logits is None) if not bins else out.rotation_logits.shape == (B, 3, bins)
     untied = Act3D(small_config(weight_tying=False))
     tied = Act3D(small_config())
     assert untied.num_trainable_parameters() > tied.num_trainable_parameters()
@@ -313,6 +316,9 @@ def test_checkpoint_with_mismatched_config_names_the_field(tmp_path):
         ("target_temperature", (0.01, 0.01), "target_temperature"),
         ("target_temperature", 0.0, "target_temperature"),
         ("refine_passes", -1, "refine_passes"),
+        ("rotation_bins", 4, "rotation_bins"),
+        ("rotation_bins", -72, "rotation_bins"),
+        ("rotation_bins", True, "rotation_bins"),
         ("anchor_noise", -0.001, "anchor_noise"),
         ("anchor_noise", 0.02, r"anchor_noise=0.02: must be >= 0 and below its fine ball's radius \(0.02 m"),
         ("anchor_noise", (0.05, 0.02), r"anchor_noise=\(0.05, 0.02\): must be .* radius \(0.02 m"),

@@ -30,6 +30,7 @@ from .ghost_points import Generators, clamp_to_box, sample_in_ball, sample_in_bo
 from .language import build_text_encoder
 from .lifting import crop_to_box, lift_tokens
 from .rope3d import Rotary3D
+from .rotation_bins import logits_to_quat
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
@@ -127,7 +128,8 @@ class StageOutput:
 class Act3DOutput:
     """position (B, 3) metres; quat (B, 4) xyzw unit; gripper_open_logit, ignore_collisions_logit (B,);
     offset (B, 3) metres or None; stages: per-stage ghost points and scores, in the order run (with
-    ``refine_passes`` at inference, each pass appends its num_stages - 1 fine stages)."""
+    ``refine_passes`` at inference, each pass appends its num_stages - 1 fine stages); rotation_logits
+    (B, 3, rotation_bins) Euler-angle logits with ``rotation_bins`` (``quat`` is their decoding), else None."""
 
     position: torch.Tensor
     quat: torch.Tensor
@@ -135,6 +137,7 @@ class Act3DOutput:
     ignore_collisions_logit: torch.Tensor
     offset: torch.Tensor | None
     stages: list[StageOutput] = field(default_factory=list)
+    rotation_logits: torch.Tensor | None = None
 
 
 def _mlp(d_in: int, d_hidden: int, d_out: int) -> nn.Sequential:
@@ -191,7 +194,9 @@ class Act3D(nn.Module):
         L = config.num_attention_layers
         self.ghost_attention = nn.ModuleList(CrossAttentionStack(C, config.num_heads, L) for _ in range(n_modules))
         self.query_attention = nn.ModuleList(CrossAttentionStack(C, config.num_heads, L) for _ in range(n_modules))
-        self.action_head = _mlp(C, C, 4 + 1 + 1)  # quaternion, gripper open, ignore collisions
+        # rotation (a quaternion, or 3 x rotation_bins Euler-angle logits), gripper open, ignore collisions
+        self.rotation_size = 3 * config.rotation_bins if config.rotation_bins else 4
+        self.action_head = _mlp(C, C, self.rotation_size + 1 + 1)
         if config.regress_offset:
             self.offset_head = _mlp(C, C, 3)
         self.register_buffer("workspace_lower", torch.tensor(config.workspace_lower), persistent=False)
@@ -389,13 +394,19 @@ class Act3D(nn.Module):
                 last_ghost_feat = ghost_feat[torch.arange(B, device=ghost.device), best]
 
         head = self.action_head(query[:, 0])
-        quat_pred = torch.nn.functional.normalize(head[:, :4], dim=-1)
+        rotation_logits = None
+        if cfg.rotation_bins:
+            rotation_logits = head[:, :self.rotation_size].unflatten(-1, (3, cfg.rotation_bins))
+            quat_pred = logits_to_quat(rotation_logits)
+        else:
+            quat_pred = torch.nn.functional.normalize(head[:, :4], dim=-1)
+        grip, collide = head[:, self.rotation_size], head[:, self.rotation_size + 1]
         position = stages[-1].selected
         offset = None
         if cfg.regress_offset:
             offset = 0.01 * self.offset_head(last_ghost_feat)
             position = position + offset
-        return Act3DOutput(position, quat_pred, head[:, 4], head[:, 5], offset, stages)
+        return Act3DOutput(position, quat_pred, grip, collide, offset, stages, rotation_logits)
 
     # ------------------------------------------------------------------------------------------
     def _saved_state(self) -> dict[str, torch.Tensor]:

@@ -68,6 +68,11 @@ class Act3DConfig(typed_config.TypedConfig):
     # each pass anchored at the previous pass's final position, so the fine ghost points and the query (which
     # predicts the rotation) sit at the refined point, as in training, where they sit at the true position
     refine_passes: int = 0
+    # rotation head (not in the paper, which regresses a quaternion): 0 = regress a quaternion; n > 0 = classify
+    # each extrinsic x-y-z Euler angle into n circular bins (act3d.model.rotation_bins: one mode where a folded
+    # grasp yaw jumps from +45 to -45 degrees, instead of the regression's blend of the two); the rotation loss
+    # is then the soft cross-entropy summed over the 3 angles, weighted by rotation_loss_weight
+    rotation_bins: int = 0
     # --- workspace (set from the data: act3d.data bounds) ---
     workspace_lower: CommaList[tuple[float, float, float]] = (-0.5, -0.5, 0.0)
     workspace_upper: CommaList[tuple[float, float, float]] = (0.5, 0.5, 1.0)
@@ -161,6 +166,10 @@ class Act3DConfig(typed_config.TypedConfig):
                               f"{self.num_stages} (one per stage) for num_stages={self.num_stages}")
         if self.position_scale <= 0 or self.rope_base <= 1:
             raise ConfigError("position_scale must be > 0 and rope_base > 1")
+        if isinstance(self.rotation_bins, bool) or not isinstance(self.rotation_bins, int) \
+                or not (self.rotation_bins == 0 or 8 <= self.rotation_bins <= 720):
+            raise ConfigError(f"rotation_bins={self.rotation_bins!r}: must be 0 (regress a quaternion) or 8 to 720 "
+                              "bins per Euler angle")
 
     def checked_refine_passes(self, passes: int | None) -> int:
         """``passes`` (None: this config's ``refine_passes``) after checking it, else :class:`ConfigError`."""

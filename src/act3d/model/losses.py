@@ -3,6 +3,8 @@
 - Position, per stage: soft cross-entropy over ghost points with target softmax(-||g - p*|| / T).
 - Rotation: squared error between unit quaternions, sign-invariant: min(|q - q*|^2, |q + q*|^2)
   (q and -q are the same rotation; the public code ignores this).
+  With ``rotation_bins``: soft cross-entropy over each Euler angle's bins, summed over the 3 angles
+  (:mod:`act3d.model.rotation_bins`).
 - Gripper open and ignore-collisions: binary cross-entropy on logits.
 - Offset (when regressed): L1 between the final position and the target.
 """
@@ -16,6 +18,7 @@ import torch.nn.functional as F
 
 from .act3d import Act3DOutput
 from .config import Act3DConfig
+from .rotation_bins import rotation_bin_loss
 
 #: metres: a predicted position this close to the truth counts in ``position_within_2cm``
 WITHIN_2CM = 0.02
@@ -62,7 +65,10 @@ def act3d_loss(output: Act3DOutput, targets: Targets, config: Act3DConfig) -> di
         terms[f"position_stage{s}"] = ce
         position_terms.append(ce)
     terms["position"] = torch.stack(position_terms).sum()
-    terms["rotation"] = quaternion_loss(output.quat.float(), targets.quat.float()).mean()
+    if output.rotation_logits is not None:
+        terms["rotation"] = rotation_bin_loss(output.rotation_logits, targets.quat).mean()
+    else:
+        terms["rotation"] = quaternion_loss(output.quat.float(), targets.quat.float()).mean()
     terms["gripper"] = F.binary_cross_entropy_with_logits(
         output.gripper_open_logit.float(), targets.gripper_open.float()
     )
