@@ -36,15 +36,16 @@ def test_cpu_benchmark_is_the_quickstart_config_with_the_benchmark_settings():
     """``cpu-benchmark`` is the recipe of the README's whole-benchmark run: ``cpu-quickstart`` with a
     per-process batch of 4 (``--procs 2``: global 8), 10,000 steps, the finer rotary scale, the
     sharper last stage, 2 inference refinement passes, per-stage anchor noise in training (6 cm for stage 1,
-    1.5 cm for stage 2), token normalisation, an 87-minute training budget and validation every 2,500 steps,
-    nothing else."""
+    1.5 cm for stage 2), token normalisation, rotation as 72 Euler-angle bins per angle (rotation loss weight 1),
+    an 87-minute training budget and validation every 2,500 steps, nothing else."""
     from dataclasses import asdict
 
     named = asdict(load_train_config("cpu-benchmark"))
     spelled = asdict(load_train_config("cpu-quickstart", [
         "optim.batch_size=4", "optim.steps=10000", "model.position_scale=200",
         "model.target_temperature=0.01,0.01,0.0025", "model.refine_passes=2", "model.anchor_noise=0.06,0.015",
-        "model.token_norm=true", "optim.minutes=87", "log.val_every=2500", "output_dir=outputs/cpu-benchmark"]))
+        "model.token_norm=true", "model.rotation_bins=72", "model.rotation_loss_weight=1", "optim.minutes=87",
+        "log.val_every=2500", "output_dir=outputs/cpu-benchmark"]))
     assert named == spelled
     assert named["model"]["target_temperature"] == (0.01, 0.01, 0.0025)
     assert named["model"]["anchor_noise"] == (0.06, 0.015)

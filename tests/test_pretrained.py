@@ -33,7 +33,7 @@ def test_shipped_checkpoint_matches_its_training_and_inference_configs(name):
     for field in ("backbone", "language", "embedding_dim", "token_colour"):
         assert getattr(saved, field) == getattr(quickstart, field), field
     inference = load_train_config(INFERENCE_CONFIG[name]).model
-    for field in ("num_ghost_points_eval", "refine_passes"):
+    for field in ("num_ghost_points_eval", "refine_passes", "rotation_bins"):
         assert getattr(saved, field) == getattr(inference, field), field
     assert saved.extra["cameras"] == ["front", "left_shoulder", "right_shoulder", "wrist"]
     assert set(saved.extra["workspace_bounds"]["tasks"]) == set(SHIPPED[name][0])
