@@ -286,6 +286,20 @@ def test_checkpoint_round_trip_gives_identical_outputs(tmp_path, minilm_model):
     assert [p.name for p in tmp_path.iterdir()] == ["ckpt"]
 
 
+def test_a_rotation_bins_model_round_trips_through_a_checkpoint(tmp_path):
+    from act3d.model.rotation_bins import logits_to_quat
+
+    torch.manual_seed(0)
+    model = Act3D(small_config(rotation_bins=36))
+    before = run(model, random_inputs())
+    model.save_pretrained(tmp_path / "ckpt")
+    loaded = Act3D.from_pretrained(tmp_path / "ckpt")
+    after = run(loaded, random_inputs())
+    assert loaded.config.rotation_bins == 36
+    assert torch.equal(before.quat, after.quat) and torch.equal(before.rotation_logits, after.rotation_logits)
+    assert torch.allclose(after.quat, logits_to_quat(after.rotation_logits))
+
+
 def test_checkpoint_with_mismatched_config_names_the_field(tmp_path):
     model = Act3D(small_config())
     model.save_pretrained(tmp_path / "m")

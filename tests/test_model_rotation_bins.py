@@ -1,5 +1,5 @@
-"""Rotation as Euler-angle bins (``rotation_bins``): the decomposition against scipy, the decoder, the loss, a
-checkpoint round trip, and the reason it exists: one mode where a folded grasp yaw jumps from +45 to -45 degrees."""
+"""Rotation as Euler-angle bins (``rotation_bins``): the decomposition against scipy, the decoder, the loss,
+and the reason it exists: one mode where a folded grasp yaw jumps from +45 to -45 degrees."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from act3d.model import Act3D, Act3DConfig, Targets, act3d_loss
+from act3d.model import Act3DConfig, Targets, act3d_loss
 from act3d.model.losses import quaternion_loss, rotation_angle
 from act3d.model.rotation_bins import (
     decode_bins,
@@ -104,17 +104,3 @@ def test_bins_pick_one_grasp_where_the_folded_yaw_jumps_and_a_regressed_quaterni
                   lambda out: logits_to_quat(out.unflatten(-1, (3, 72))))
     assert regressed.max() > 20.0  # the regression's blend of +45 and -45 near the jump
     assert binned.max() < 10.0 and binned.mean() < 4.0
-
-
-def test_a_binned_model_round_trips_through_a_checkpoint(tmp_path):
-    from test_model_act3d import random_inputs, run, small_config
-
-    torch.manual_seed(0)
-    model = Act3D(small_config(rotation_bins=36))
-    before = run(model, random_inputs())
-    model.save_pretrained(tmp_path / "ckpt")
-    loaded = Act3D.from_pretrained(tmp_path / "ckpt")
-    after = run(loaded, random_inputs())
-    assert loaded.config.rotation_bins == 36
-    assert torch.equal(before.quat, after.quat) and torch.equal(before.rotation_logits, after.rotation_logits)
-    assert torch.allclose(after.quat, logits_to_quat(after.rotation_logits))
