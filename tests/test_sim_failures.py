@@ -161,10 +161,12 @@ def test_stacking_another_block_than_the_experts_is_judged_on_the_plan_it_follow
 
     got = judged(keyposes, equivalents)
     assert (got["category"], got["keypose"], got["expert_keypose"], got["plan"]) == ("position", 10, 10, plan)
-    # without the equivalent plans the expert's keyposes are walked alone, and the episode is judged at one of the
-    # first block's keyposes (the pick of the expert's second block, taken first, skips ahead in its plan)
+    # without the equivalent plans the expert's keyposes are walked alone: the pick of its second block (taken
+    # first) skips ahead to that block's keyposes, and the first block's lift is judged against the second block's
+    # lift (keypose 11), which lies one block height (4 cm) higher
     got = judged(keyposes, ())
-    assert got["plan"] == 0 and got["keypose"] < 8 and got["category"] in ("position", "wrong_object"), got
+    assert (got["category"], got["keypose"], got["expert_keypose"], got["plan"]) == ("position", 3, 11, 0)
+    assert got["position_error"] == pytest.approx(0.04)
     # down onto the base block instead of a block to pick: no plan goes there
     onto_base = [expert[0], moved(expert[1], position=base)]
     assert judged(onto_base, equivalents)["category"] == "wrong_object"

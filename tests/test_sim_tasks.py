@@ -130,6 +130,23 @@ def test_stack_blocks_on_block_expert_moves_the_blocks_nearest_the_base_first():
             assert np.linalg.norm((pick - block)[:2]) < 1e-6, (seed, pick, block)
 
 
+def test_stack_blocks_on_block_expert_rises_one_block_height_per_stacked_block():
+    """Expert version 2: block k (1, 2) is lifted 0.12 m + k block heights above its grasp, placed one block
+    height per stacked block above the base (plus 4 mm of clearance), approached and left 6 cm above that."""
+    from act3d.sim.tasks.stack_blocks_on_block import HALF
+
+    env = SimEnv("stack_blocks_on_block")
+    for seed in range(4):
+        env.reset(seed, variation=1, cameras=False)  # stack of 3: two blocks moved
+        base = env.scene.body_pose("block0")[0]
+        plan = env.task.expert(env.scene)
+        for k in (1, 2):  # keyposes of block k: 8k-8 .. 8k-1 (4 pick, then 4 place)
+            grasp, lift, above, down, retreat = (plan[8 * k - 8 + j].position for j in (1, 3, 4, 5, 7))
+            assert lift[2] - grasp[2] == pytest.approx(0.12 + 2 * HALF * k), (seed, k)
+            assert down[2] - base[2] == pytest.approx(2 * HALF * k + 0.004), (seed, k)
+            assert above[2] - down[2] == pytest.approx(0.06) and retreat[2] - down[2] == pytest.approx(0.06)
+
+
 def test_slide_block_to_target_expert_first_goes_above_the_named_target_in_the_home_orientation():
     """Expert version 3: keypose 1 lies above the named target with the home orientation (only the colour
     decides it); the push yaw (fingers across the push) starts at keypose 2, above the point behind the block."""
