@@ -23,8 +23,8 @@ import act3d.model.act3d as act3d_model
 from act3d.data.dataset import KeyposeDataset
 from act3d.policy import Act3DPolicy
 from act3d.train.checkpoint import resolve_pretrained_model
-from act3d.train.data import batch_to_model
 from act3d.train.sampling import in_order_batches, make_loader
+from act3d.train.training_data import batch_to_model
 
 
 def _summary(errors: list[float]) -> dict:

@@ -19,8 +19,8 @@ import torch
 from act3d.data.dataset import KeyposeDataset
 from act3d.policy import Act3DPolicy
 from act3d.train.checkpoint import resolve_pretrained_model
-from act3d.train.data import batch_to_model
 from act3d.train.sampling import in_order_batches, make_loader
+from act3d.train.training_data import batch_to_model
 
 
 def _norms(tokens: torch.Tensor) -> tuple[float, float]:
@@ -62,7 +62,6 @@ def colour_share(checkpoint: str, demos: list[str], samples: int, batch_size: in
             sums += torch.tensor([*_norms(colour), *_norms(fpn)]) * len(inputs.rgb)
     colour_norm, colour_spread, fpn_norm, fpn_spread = (sums / len(indices)).tolist()
     return {"checkpoint": checkpoint, "keyposes": len(indices),
-            "token_colour_cells": model.config.token_colour_cells,
             "colour_norm": round(colour_norm, 3), "fpn_norm": round(fpn_norm, 3),
             "colour_spread": round(colour_spread, 3), "fpn_spread": round(fpn_spread, 3),
             "norm_ratio": round(colour_norm / fpn_norm, 4), "spread_ratio": round(colour_spread / fpn_spread, 4)}

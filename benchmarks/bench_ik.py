@@ -1,4 +1,4 @@
-"""Speed of the planner's inverse kinematics (``act3d.sim.ik.SiteIK.solve``), as JSON, optionally against
+"""Speed of the planner's inverse kinematics (``act3d.sim.motion.ik.SiteIK.solve``), as JSON, optionally against
 another checkout of act3d on the same problems: the way to show that an IK speed-up leaves every solution
 as it was.
 
@@ -35,8 +35,8 @@ ITERATIONS, POSITION_TOL, ROTATION_TOL = 150, 1e-3, 1e-2
 def solve_all(problems: int, seed: int, out: Path) -> None:
     """Worker: solve the seeded problems with the act3d on ``sys.path``; write solutions and times to ``out``."""
     import act3d.sim  # noqa: F401  (headless rendering setup before mujoco models are built)
-    from act3d.sim.ik import SiteIK
-    from act3d.sim.scene import GRIP_SITE, HOME_QPOS, robot_model
+    from act3d.sim.motion.ik import SiteIK
+    from act3d.sim.world.scene import GRIP_SITE, HOME_QPOS, robot_model
 
     model = robot_model()
     ik = SiteIK(model, GRIP_SITE)

@@ -2,11 +2,11 @@
 
     python benchmarks/bench_object_pixels.py [--tasks act3d8] [--episodes 8] [--image-size 128]
 
-For each episode (evaluation seeds) and each object of interest (:data:`act3d.sim.failures.RULES`), the scene
+For each episode (evaluation seeds) and each object of interest (:data:`act3d.sim.runner.failures.RULES`), the scene
 is rendered with and without the object (its geoms made transparent); the pixels that change are the
 object's. Per camera, medians over episodes and objects: the object's pixels, the best coverage of one
-coarse token (8 x 8 pixels: what stage 0 attends to) and of one 4 x 4 pixel cell (a coarse token's sub-cell
-with ``model.token_colour_cells=2``), and how many coarse tokens it covers more than half. A small object
+coarse token (8 x 8 pixels: what stage 0 attends to) and of one 4 x 4 pixel cell (a quarter of a coarse
+token), and how many coarse tokens it covers more than half. A small object
 covering a fraction of its best token shares that token's mean colour with the table around it.
 """
 
@@ -29,7 +29,7 @@ def _coverage(mask: np.ndarray, cell: int) -> np.ndarray:
 
 def measure(task: str, episodes: int, image_size: int) -> dict:
     from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig, SimEnv
-    from act3d.sim.failures import rules_for, subtree_geoms
+    from act3d.sim.runner.failures import rules_for
 
     env = SimEnv(task, EnvConfig(image_size=image_size))
     rows: dict[str, list[tuple[int, float, float, int]]] = {}
@@ -37,7 +37,7 @@ def measure(task: str, episodes: int, image_size: int) -> dict:
         seed = EVAL_SEED_OFFSET + e
         shown = env.reset(seed, e % env.num_variations, cameras=True)
         for body in rules_for(task).objects:
-            geoms = subtree_geoms(env.scene, body)
+            geoms = env.scene.subtree_geoms(body)
             alpha = env.scene.model.geom_rgba[geoms, 3].copy()
             env.scene.model.geom_rgba[geoms, 3] = 0.0
             hidden = env.observe(True)

@@ -48,7 +48,7 @@ def main() -> None:
     import ray
 
     from act3d.sim.env import EnvConfig
-    from act3d.sim.evaluate import evaluate
+    from act3d.sim.runner.evaluate import evaluate
     from act3d.workflows.evaluation import CheckpointPolicy
 
     tasks = args.tasks.split(",")

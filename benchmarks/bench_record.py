@@ -1,8 +1,8 @@
 """Seconds per recorded expert demo, per task, as JSON: the time to record 100 demos per task is planned
-from it. Each episode runs :func:`act3d.sim.record.record_episode` in this one process, with the keypose
+from it. Each episode runs :func:`act3d.sim.runner.expert_demos.record_episode` in this one process, with the keypose
 frames rendered as ``act3d sim demos`` records them, and once more without images (``render=False``), so the
 share of rendering shows. ``--render-quality full,fast`` renders the same episodes with each preset
-(:mod:`act3d.sim.render_quality`) one after the other in this run, so their ratio is measured, not
+(:mod:`act3d.sim.world.render_quality`) one after the other in this run, so their ratio is measured, not
 looked up. The renderer's one-time setup (per worker and task when recording) is timed apart
 (``setup_seconds``). Failed expert episodes count in the time, as they do when recording.
 
@@ -18,9 +18,9 @@ import json
 import time
 
 from act3d.sim.env import EnvConfig, SimEnv
-from act3d.sim.record import record_episode
-from act3d.sim.render_quality import RENDER_QUALITIES, render_quality
+from act3d.sim.runner.expert_demos import record_episode
 from act3d.sim.task_names import TASKS_HELP, parse_tasks
+from act3d.sim.world.render_quality import RENDER_QUALITIES, render_quality
 
 
 def _run(env: SimEnv, episodes: int, seed: int, render: bool) -> tuple[float, int]:

@@ -62,7 +62,7 @@ def main() -> None:
         path = args.demos
         if path is None:
             from act3d.sim.env import EnvConfig
-            from act3d.sim.record import record_demos
+            from act3d.sim.runner.expert_demos import record_demos
 
             path = str(Path(tmp) / "demos.hdf5")
             record_demos([args.task], args.episodes, path, seed=0, config=EnvConfig(image_size=args.image_size))

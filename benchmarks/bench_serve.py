@@ -94,7 +94,7 @@ def summarise(timings: list[dict]) -> dict:
 def measure(url: str, obs, clients: int, requests: int, depth_unit: str = "mm") -> dict:
     """``clients`` connections, each sending ``WARMUP`` + ``requests`` requests back to back (the timed ones
     start together); every timed request's timing, plus the requests per second over the timed part."""
-    from act3d.robot.client import PolicyClient
+    from act3d.real_robot.client import PolicyClient
 
     connections = [PolicyClient(url, depth_unit=depth_unit, timeout=600) for _ in range(clients)]
     barrier = threading.Barrier(clients + 1)
@@ -158,7 +158,7 @@ def serve(config: str, threads: int, device: str, max_batch: int, window_ms: flo
 
     from act3d.model import Act3D
     from act3d.policy import Act3DPolicy
-    from act3d.robot.serve import PolicyServer, model_workspace
+    from act3d.real_robot.serve import PolicyServer, model_workspace
     from act3d.train.config import load_train_config
 
     logging.basicConfig(level=logging.WARNING)
@@ -203,12 +203,12 @@ def main() -> None:
                      not args.no_batching_options)
     if args.before_source and not (Path(args.before_source) / "src" / "act3d").is_dir():
         parser.error(f"--before-source {args.before_source}: no src/act3d there")
-    from act3d.robot.serve import DEFAULT_BATCH_WINDOW_S, DEFAULT_MAX_BATCH
+    from act3d.real_robot.serve import DEFAULT_BATCH_WINDOW_S, DEFAULT_MAX_BATCH
 
     args.max_batch = DEFAULT_MAX_BATCH if args.max_batch is None else args.max_batch
     args.batch_window_ms = 1000 * DEFAULT_BATCH_WINDOW_S if args.batch_window_ms is None else args.batch_window_ms
 
-    from act3d.robot import wire
+    from act3d.real_robot import wire
 
     sizes, concurrency = [], []
     servers = {"before": start_server(args, 1, 0.0, args.before_source),

@@ -83,9 +83,9 @@ def time_variant(name: str, args, steps: int) -> dict:
 def _training(args, steps: int):
     """(config, training, dist context) of ``cpu-quickstart`` on ``--data``, built in this process."""
     from act3d.train.config import load_train_config
-    from act3d.train.data import prepare_data
     from act3d.train.distributed import setup_distributed
     from act3d.train.loop import build_training
+    from act3d.train.training_data import prepare_data
 
     config = load_train_config("cpu-quickstart", [
         f"data.paths={args.data}", f"data.cache_dir={args.cache_dir}", f"optim.steps={steps}", *args.set])

@@ -17,7 +17,7 @@ cv2 = pytest.importorskip("cv2")
 from act3d import geometry  # noqa: E402
 from act3d.cli import main  # noqa: E402
 from act3d.errors import ConfigError, DataError  # noqa: E402
-from act3d.robot.calibration import (  # noqa: E402
+from act3d.real_robot.calibration import (  # noqa: E402
     BoardSpec,
     Calibration,
     View,
@@ -47,9 +47,9 @@ def _pose_error(T, T_true):
 
 def _render_views(tmp_path, setup, seed=0):
     """POSES views of the board for ``setup``; returns (views, K_true, T_true, render seconds)."""
-    from act3d.sim.cameras import CameraRenderer, extrinsics, intrinsics
-    from act3d.sim.planner import MotionPlanner
-    from act3d.sim.scene import HOME_QPOS, TABLE_TOP_Z, Scene, build_model
+    from act3d.sim.motion.planner import MotionPlanner
+    from act3d.sim.world.cameras import CameraRenderer, extrinsics, intrinsics
+    from act3d.sim.world.scene import HOME_QPOS, TABLE_TOP_Z, Scene, build_model
 
     t0 = time.perf_counter()
     png = tmp_path / "board.png"

@@ -11,8 +11,8 @@ import pytest
 from websockets.sync.server import serve
 
 from act3d.errors import FieldError
-from act3d.robot import wire
-from act3d.robot.client import PolicyClient, ServerError
+from act3d.real_robot import wire
+from act3d.real_robot.client import PolicyClient, ServerError
 from act3d.types import CameraObservation, Keypose, Observation
 
 OBS = Observation({"front": CameraObservation(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4), np.float32),

@@ -83,16 +83,15 @@ def test_overrides_and_round_trip(tmp_path):
     ("optim.bf16=maybe", "optim.bf16"),
     ("optim.schedule=linear", "optim.schedule"),
     ("data.sample_by=task", "data.sample_by"),
-    ("data.task_weights.reach_target=0", r"data.task_weights\['reach_target'\]"),
-    ("data.task_weights.reach_target=1.5", "data.task_weights"),
-    ("data.task_weights=[2]", "data.task_weights"),
-    ("data.keypose_focus=0", "data.keypose_focus=0.0: must be a number > 0"),
-    ("data.keypose_focus=0.25", "data.keypose_focus: needs data.sample_by='episode'"),
     ("model.token_colour=yes", "model.token_colour"),
     ("data.feature_cache=true", "data.feature_cache"),  # with augmentation on: rejected
-    ("model.token_colour_cells=3", "token_colour_cells=3"),
-    ("model.token_colour_cells=2", "needs token_colour=true"),  # paper-single-task has no token colour
     ("optim.lr.x=1", "optim.lr"),
+    # options that were tried and removed: refused unless switched off (act3d.typed_config.TypedConfig.RETIRED)
+    ("data.keypose_focus=0.25", "data.keypose_focus=0.25: this option was removed"),
+    ("data.task_weights.reach_target=2", "data.task_weights={'reach_target': 2}: this option was removed"),
+    ("model.token_colour_cells=2", "model.token_colour_cells=2: this option was removed"),
+    ("model.regress_offset=true", "model.regress_offset=True: this option was removed"),
+    ("model.ghost_at_gripper=true", "model.ghost_at_gripper=True: this option was removed"),
 ])
 def test_bad_values_are_rejected_naming_the_field(override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
@@ -146,12 +145,15 @@ def test_saved_configs_load_back_equal(tmp_path):
     assert Act3DConfig.load(tmp_path / "config.json") == config.model
 
 
-@pytest.mark.parametrize("name", ["cpu-quickstart", "cpu-benchmark"])
+@pytest.mark.parametrize("name", ["cpu-quickstart", "cpu-benchmark", "cpu-peract18"])
 def test_shipped_model_configs_still_load(name):
     path = Path(__file__).resolve().parents[1] / "pretrained" / name / "config.json"
     config = Act3DConfig.load(path)
     saved, loaded = json.loads(path.read_text()), config.to_dict()
-    assert {k: loaded[k] for k in saved} == saved  # every saved field read back unchanged
+    retired = {k: v for k, v in saved.items() if k in Act3DConfig.RETIRED}  # removed options, saved switched off
+    assert all(v == Act3DConfig.RETIRED[k][0] for k, v in retired.items())
+    saved = {k: v for k, v in saved.items() if k not in retired}
+    assert {k: loaded[k] for k in saved} == saved  # every other saved field read back unchanged
     defaults = Act3DConfig().to_dict()
     assert {k: loaded[k] for k in loaded if k not in saved} == {k: defaults[k] for k in loaded if k not in saved}
     assert isinstance(config.workspace_lower, tuple) and config.extra["image_size"] == [128, 128]
@@ -211,7 +213,7 @@ def test_explicit_bounds_are_kept_and_auto_bounds_follow_the_data(tmp_path, demo
     explicit = tiny_config(demos, tmp_path / "a", "model.workspace_lower=[-1,-1,-1]", "model.workspace_upper=[2,2,2]")
     assert explicit.data.auto_bounds is False
     from act3d.data.bounds import compute_bounds
-    from act3d.train.data import prepare_data
+    from act3d.train.training_data import prepare_data
 
     prepare_data(explicit)
     assert explicit.model.workspace_lower == (-1.0, -1.0, -1.0)
@@ -220,3 +222,15 @@ def test_explicit_bounds_are_kept_and_auto_bounds_follow_the_data(tmp_path, demo
     expected = compute_bounds(demos, margin=0.05)
     assert auto.model.workspace_lower == pytest.approx(expected.lower.tolist())
     assert auto.model.extra["cameras"] == ["front", "left"] and auto.model.extra["image_size"] == [64, 64]
+
+
+def test_a_saved_config_with_removed_options_switched_off_loads_as_before():
+    """Checkpoints saved before an option was removed hold it at its off value: they load, to the same config."""
+    old = {**Act3DConfig().to_dict(), "regress_offset": False, "ghost_at_gripper": False, "token_colour_cells": 1}
+    assert Act3DConfig.from_dict(old) == Act3DConfig()
+    train_old = TrainConfig().to_dict()
+    train_old["data"].update(task_weights={}, keypose_focus=None)
+    train_old["model"].update(regress_offset=False)
+    assert TrainConfig.from_dict(train_old) == TrainConfig()
+    with pytest.raises(ConfigError, match="regress_offset=True: this option was removed"):
+        Act3DConfig.from_dict({**old, "regress_offset": True})

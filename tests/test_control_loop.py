@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fixtures_models import serve_subprocess, tiny_model
 
-from act3d.robot.control_loop import run_episode
+from act3d.real_robot.control_loop import run_episode
 from act3d.types import CameraObservation, Keypose, Observation
 
 
@@ -83,11 +83,11 @@ def test_safety_stops_confirm_bounds_failure_and_done():
 
 
 def test_a_simulated_episode_through_a_server_in_another_process(tmp_path):
-    from act3d.robot.client import PolicyClient
-    from act3d.sim.cameras import DEFAULT_CAMERAS
+    from act3d.real_robot.client import PolicyClient
     from act3d.sim.env import EnvConfig, SimEnv
-    from act3d.sim.executor import ExecutionResult
-    from act3d.sim.robot import SimRobot
+    from act3d.sim.motion.executor import ExecutionResult
+    from act3d.sim.sim_robot import SimRobot
+    from act3d.sim.world.cameras import DEFAULT_CAMERAS
 
     tiny_model([c.name for c in DEFAULT_CAMERAS], 64).save_pretrained(tmp_path / "ckpt")
     with serve_subprocess(tmp_path / "ckpt", token="loopback-test") as (proc, url):

@@ -439,7 +439,7 @@ def test_the_commands_print_one_line_per_problem_and_inspect_refuses_with_the_sa
 def test_training_refuses_a_file_validate_rejects_before_any_work(tmp_path):
     from fixtures_train import tiny_config
 
-    from act3d.train.data import prepare_data
+    from act3d.train.training_data import prepare_data
 
     path = tmp_path / "demos.hdf5"
     with DemoWriter(path) as w:

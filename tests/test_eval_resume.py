@@ -10,7 +10,7 @@ pytest.importorskip("mujoco")
 
 from fixtures_models import tiny_model  # noqa: E402
 
-import act3d.sim.evaluate as sim_evaluate  # noqa: E402
+import act3d.sim.runner.evaluate as sim_evaluate  # noqa: E402
 from act3d.cli import main  # noqa: E402
 
 ARGS = ["--tasks", "reach_target", "--episodes", "3", "--max-keyposes", "1"]

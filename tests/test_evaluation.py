@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from act3d.sim.failures import CATEGORIES
+from act3d.sim.runner.failures import CATEGORIES
 from act3d.workflows.evaluation import (
     bar_chart,
     category_definitions,

@@ -4,7 +4,7 @@
        typed_config                                               config dataclasses from dicts
     1  act3d.model, act3d.data, act3d.sim                         the network, demo data, the simulator
     2  act3d.policy                                               observation in, keypose out
-    3  act3d.train, act3d.robot, act3d.viz                        training, the robot side, visualisation
+    3  act3d.train, act3d.real_robot, act3d.viz                        training, the robot side, visualisation
     4  act3d.workflows                                            whole jobs (evaluate, quickstart, benchmark)
     5  act3d.cli                                                  the ``act3d`` command
 
@@ -25,7 +25,7 @@ LAYERS = {
     "types": 0, "geometry": 0, "errors": 0, "views": 0, "atomic": 0, "progress": 0, "configs": 0, "typed_config": 0,
     "model": 1, "data": 1, "sim": 1,
     "policy": 2,
-    "train": 3, "robot": 3, "viz": 3,
+    "train": 3, "real_robot": 3, "viz": 3,
     "workflows": 4,
     "cli": 5,
 }
@@ -85,15 +85,16 @@ def test_low_layers_never_import_high_ones():
 
 
 def _loaded_after(code: str) -> set[str]:
-    """Top-level package names in sys.modules after running ``code`` in a fresh interpreter."""
-    probe = code + "; import sys; print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))"
+    """Top-level package names in sys.modules after running ``code`` in a fresh interpreter (the probe runs on a
+    line of its own, after ``code``, so it runs whatever ``code`` ends with)."""
+    probe = code + "\nimport sys; print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))"
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
     return set(out.stdout.split())
 
 
-@pytest.mark.parametrize("module", ["act3d.robot.client", "act3d.robot.wire", "act3d.robot.sensors",
-                                    "act3d.robot.control_loop", "act3d.robot.recording",
-                                    "act3d.robot.calibration", "act3d.views"])
+@pytest.mark.parametrize("module", ["act3d.real_robot.client", "act3d.real_robot.wire", "act3d.real_robot.sensors",
+                                    "act3d.real_robot.control_loop", "act3d.real_robot.operator_demos",
+                                    "act3d.real_robot.calibration", "act3d.views"])
 def test_the_robot_side_imports_without_torch(module):
     loaded = _loaded_after(f"import {module}")
     assert "torch" not in loaded and "mujoco" not in loaded, sorted(loaded)
@@ -104,6 +105,7 @@ def test_act3d_help_imports_neither_torch_nor_mujoco():
     loaded = _loaded_after("import contextlib, io; from act3d.cli import main\n"
                            "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit): "
                            "main(['--help'])")
+    assert "act3d" in loaded  # the probe ran
     assert not loaded & {"torch", "mujoco", "robosuite", "triton", "plotly", "h5py"}, sorted(loaded)
 
 

@@ -75,22 +75,22 @@ def test_translating_the_scene_translates_the_prediction(minilm_model):
     assert torch.allclose(out.quat, out_t.quat, atol=1e-4)
 
 
-@pytest.mark.parametrize("cells,token_norm", [(1, False), (2, False), (1, True)])
-def test_token_colour_is_translation_invariant_too(cells, token_norm):
+@pytest.mark.parametrize("token_norm", [False, True])
+def test_token_colour_is_translation_invariant_too(token_norm):
     torch.manual_seed(0)
-    model = Act3D(small_config(token_colour=True, token_colour_cells=cells, token_norm=token_norm))
+    model = Act3D(small_config(token_colour=True, token_norm=token_norm))
     inputs, t = random_inputs(), torch.tensor([-0.17, 0.26, 0.09])
     out, out_t = run(model, inputs), run(model_with_bounds(model, t), translated(inputs, t))
     assert torch.allclose(out.stages[0].scores, out_t.stages[0].scores, atol=1e-3, rtol=1e-3)
     assert torch.allclose(out.position + t, out_t.position, atol=1e-5)
 
 
-@pytest.mark.parametrize("token_colour,cells", [(False, 1), (True, 1), (True, 2)])
-def test_token_colour_reaches_the_model_past_cached_backbone_features(token_colour, cells):
+@pytest.mark.parametrize("token_colour", [False, True])
+def test_token_colour_reaches_the_model_past_cached_backbone_features(token_colour):
     """Given precomputed (cached) backbone maps, the pixel colours still matter with token_colour, and
     only then."""
     torch.manual_seed(0)
-    model = Act3D(small_config(token_colour=token_colour, token_colour_cells=cells)).eval()
+    model = Act3D(small_config(token_colour=token_colour)).eval()
     inputs = random_inputs()
     with torch.no_grad():
         cached = model.backbone(inputs.rgb.flatten(0, 1))
@@ -215,7 +215,7 @@ def test_anchor_outside_workspace_is_clamped_not_hanging():
 def test_ablation_switches_build_and_run():
     torch.manual_seed(0)
     for overrides in (dict(weight_tying=False), dict(fine_context="global_coarse"),
-                      dict(num_stages=2, ball_diameters=(0.16,)), dict(regress_offset=True),
+                      dict(num_stages=2, ball_diameters=(0.16,)),
                       dict(num_stages=4, ball_diameters=(0.16, 0.04, 0.01), num_ghost_points_eval=400),
                       dict(rotation_bins=72)):
         model = Act3D(small_config(**overrides))
@@ -250,16 +250,18 @@ BAD_INPUTS = {
 def test_bad_input_is_rejected_with_its_name(case):
     model = Act3D(small_config())
     inputs = random_inputs()
+    inputs.validate(model.needs_language)  # well-formed before the change
     mutate, name = BAD_INPUTS[case]
     mutate(inputs)
     with pytest.raises(InputError, match=name):
-        run(model, inputs)
+        inputs.validate(model.needs_language)
 
 
 def test_language_inputs_are_required_and_checked(minilm_model):
     model = minilm_model
+    assert model.needs_language
     with pytest.raises(InputError, match="instruction_tokens"):
-        run(model, random_inputs())
+        random_inputs().validate(model.needs_language)
     with pytest.raises(ValueError, match="empty batch"):
         model.encode_instructions([])
     with pytest.raises(ValueError, match=r"instructions\[1\]"):
@@ -423,15 +425,6 @@ def _same_weights(config_a: Act3DConfig, **switch) -> tuple[Act3D, Act3D]:
     return a, b
 
 
-def test_regress_offset_adds_the_regressed_offset_to_the_selected_point():
-    plain, offset = _same_weights(small_config(), regress_offset=True)
-    x, y = run(plain, random_inputs()), run(offset, random_inputs())
-    for s, t in zip(x.stages, y.stages, strict=True):  # the ghost-point search is unchanged
-        assert torch.equal(s.selected, t.selected)
-    assert x.offset is None and y.offset is not None and float(y.offset.abs().min()) > 0
-    assert torch.allclose(y.position, x.position + y.offset) and not torch.equal(y.position, x.position)
-
-
 def test_fine_context_global_coarse_changes_what_fine_stages_attend_to():
     local, coarse = _same_weights(small_config(), fine_context="global_coarse")
     x, y = run(local, random_inputs()), run(coarse, random_inputs())
@@ -456,26 +449,6 @@ def test_anchor_to_ground_truth_false_anchors_training_on_the_prediction():
     y = predicted(random_inputs(), target_position=target, generator=torch.Generator().manual_seed(0))
     assert torch.allclose(x.stages[1].anchor, target)
     assert torch.allclose(y.stages[1].anchor, y.stages[0].selected) and not torch.allclose(y.stages[1].anchor, target)
-
-
-def test_ghost_at_gripper_adds_the_gripper_position_as_a_candidate_and_keeps_the_others():
-    torch.manual_seed(0)
-    plain, with_gripper = _same_weights(small_config(token_colour=True), ghost_at_gripper=True)
-    inputs = random_inputs()
-    a = run(plain, inputs)
-    b = run(with_gripper, inputs)
-    # stage 0 samples the same box points, then adds the gripper's position, whose score leaves the others alone
-    assert torch.equal(b.stages[0].ghost_points[:, :-1], a.stages[0].ghost_points)
-    assert torch.allclose(b.stages[0].scores[:, :-1], a.stages[0].scores, atol=1e-5)
-    for stage in b.stages:
-        assert torch.equal(stage.ghost_points[:, -1], inputs.ee_position)
-        assert stage.scores.shape[1] == stage.ghost_points.shape[1]
-    # still translation-equivariant: the extra candidate moves with the gripper
-    t = torch.tensor([0.2, -0.1, 0.05])
-    moved = run(model_with_bounds(with_gripper, t), translated(inputs, t))
-    for s, m in zip(b.stages, moved.stages, strict=True):
-        assert torch.allclose(s.scores, m.scores, atol=1e-3, rtol=1e-3)
-    assert torch.allclose(b.position + t, moved.position, atol=1e-5)
 
 
 def test_a_single_stage_model_has_no_fine_stage_to_refine():

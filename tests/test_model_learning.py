@@ -16,13 +16,12 @@ from act3d.model import Act3D, Act3DConfig
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("token_colour,cells,token_norm", [(False, 1, False), (True, 1, False), (True, 2, False),
-                                                           (True, 1, True)])
-def test_small_model_learns_to_reach_the_named_box(token_colour, cells, token_norm):
+@pytest.mark.parametrize("token_colour,token_norm", [(False, False), (True, False), (True, True)])
+def test_small_model_learns_to_reach_the_named_box(token_colour, token_norm):
     torch.manual_seed(0)
     cfg = Act3DConfig(
         backbone="none", language="minilm", embedding_dim=48, num_heads=4, token_colour=token_colour,
-        token_colour_cells=cells, token_norm=token_norm, num_ghost_points_train=300, num_ghost_points_eval=3000,
+        token_norm=token_norm, num_ghost_points_train=300, num_ghost_points_eval=3000,
         workspace_lower=WORKSPACE[0], workspace_upper=WORKSPACE[1], rotation_loss_weight=0.0,
     )
     model = Act3D(cfg)

@@ -5,14 +5,14 @@ import torch
 import torch.nn.functional as F
 
 from act3d.model import Act3DConfig, Targets, act3d_loss, prediction_errors
-from act3d.model.act3d import Act3DOutput, StageOutput
+from act3d.model.inputs import Act3DOutput, StageOutput
 
 
 def _output(ghost_points: torch.Tensor, scores: torch.Tensor, position: torch.Tensor, stages: int) -> Act3DOutput:
     B = ghost_points.shape[0]
     stage = StageOutput(ghost_points, scores, position, None)
     return Act3DOutput(position, torch.tensor([[0.0, 0.0, 0.0, 1.0]]).expand(B, 4), torch.zeros(B), torch.zeros(B),
-                       None, [stage] * stages)
+                       [stage] * stages)
 
 
 def _targets(position: torch.Tensor) -> Targets:

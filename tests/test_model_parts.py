@@ -2,7 +2,6 @@
 
 import copy
 
-import pytest
 import torch
 from torchvision.ops import FeaturePyramidNetwork
 
@@ -66,27 +65,6 @@ def test_token_position_and_colour_are_means_of_valid_pixels_and_empty_tokens_ma
     assert torch.equal(pos_c, pos) and torch.equal(ok_c, ok) and colour.shape == (2, 3, 2, 2)
     assert torch.allclose(colour[0, :, 0, 0], rgb[0, :, 0:2, 0:2].reshape(3, 4)[:, 1:].mean(dim=1))
     assert torch.all(colour[1, :, 1, 1] == 0)
-
-
-def test_token_colour_cells_are_sub_cell_means_in_row_major_order():
-    xyz = torch.rand(2, 3, 8, 8)
-    rgb = torch.rand(2, 3, 8, 8)
-    valid = torch.ones(2, 8, 8, dtype=torch.bool)
-    valid[0, 0, 0] = False  # one invalid pixel in the first sub-cell of the first token
-    valid[1, 4:6, 6:8] = False  # an empty sub-cell (row 0, column 1 of token (1, 1))
-    pos, ok, colour = lift_tokens(xyz, valid, 4, rgb, colour_cells=2)
-    pos_1, ok_1, mean = lift_tokens(xyz, valid, 4, rgb)
-    assert torch.equal(pos, pos_1) and torch.equal(ok, ok_1) and colour.shape == (2, 12, 2, 2)
-    for n, ti, tj, i, j in [(0, 0, 0, 0, 0), (0, 1, 0, 1, 1), (1, 1, 1, 1, 0), (1, 0, 1, 0, 1)]:
-        r, c = 4 * ti + 2 * i, 4 * tj + 2 * j
-        px, ok_px = rgb[n, :, r:r + 2, c:c + 2].reshape(3, 4), valid[n, r:r + 2, c:c + 2].reshape(4)
-        expected = px[:, ok_px].mean(dim=1)
-        assert torch.allclose(colour[n, 3 * (2 * i + j):3 * (2 * i + j) + 3, ti, tj], expected)
-    assert torch.all(colour[1, 3:6, 1, 1] == 0)  # the empty sub-cell
-    # the sub-cells of a fully valid token average to its mean colour
-    assert torch.allclose(colour[0, :, 1, 1].reshape(4, 3).mean(dim=0), mean[0, :, 1, 1])
-    with pytest.raises(ValueError, match="colour_cells=3"):
-        lift_tokens(xyz, valid, 4, rgb, colour_cells=3)
 
 
 def test_ghost_points_in_box_and_ball_even_for_far_anchor():

@@ -56,11 +56,11 @@ def test_the_loss_is_lowest_at_the_target_and_reaches_the_model_loss():
     at_target = torch.log(soft_bin_targets(quat_to_euler_xyz(quat), 72).clamp_min(1e-6))
     elsewhere = torch.log(soft_bin_targets(quat_to_euler_xyz(_random_quats(8, seed=2)), 72).clamp_min(1e-6))
     assert (rotation_bin_loss(at_target, quat) < rotation_bin_loss(elsewhere, quat)).all()
-    from act3d.model.act3d import Act3DOutput, StageOutput
+    from act3d.model.inputs import Act3DOutput, StageOutput
 
     position = torch.zeros(8, 3)
     stage = StageOutput(torch.zeros(8, 5, 3), torch.zeros(8, 5), position, None)
-    output = Act3DOutput(position, logits_to_quat(at_target), torch.zeros(8), torch.zeros(8), None, [stage] * 3,
+    output = Act3DOutput(position, logits_to_quat(at_target), torch.zeros(8), torch.zeros(8), [stage] * 3,
                          at_target)
     terms = act3d_loss(output, Targets(position, quat, torch.ones(8), torch.zeros(8)), Act3DConfig(rotation_bins=72))
     assert float(terms["rotation"]) == pytest.approx(float(rotation_bin_loss(at_target, quat).mean()))

@@ -5,7 +5,8 @@ import json
 import pytest
 
 from act3d.train.config import load_train_config
-from act3d.train.loop import extend_run, train
+from act3d.train.loop import train
+from act3d.train.resume import extend_run
 from act3d.workflows.evaluation import evaluate_checkpoint
 
 TINY = ["data.image_size=[64,64]", "data.val_fraction=0.0", "data.feature_cache=false", "model.backbone=none",
@@ -16,7 +17,7 @@ TINY = ["data.image_size=[64,64]", "data.val_fraction=0.0", "data.feature_cache=
 @pytest.mark.slow
 def test_demos_train_resume_evaluate(tmp_path):
     from act3d.sim.env import EnvConfig
-    from act3d.sim.record import record_demos
+    from act3d.sim.runner.expert_demos import record_demos
 
     demos = tmp_path / "demos.hdf5"
     stats = record_demos(["reach_target"], 2, str(demos), seed=0, config=EnvConfig(image_size=64))

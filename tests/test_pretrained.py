@@ -44,8 +44,8 @@ def test_shipped_checkpoint_matches_its_training_and_inference_configs(name):
 def test_shipped_checkpoint_solves_its_tasks_in_simulation(name):
     pytest.importorskip("mujoco")
     from act3d.sim.env import EnvConfig
-    from act3d.sim.evaluate import evaluate
-    from act3d.sim.render_quality import checkpoint_render_quality
+    from act3d.sim.runner.evaluate import evaluate
+    from act3d.sim.world.render_quality import checkpoint_render_quality
     from act3d.workflows.evaluation import CheckpointPolicy
 
     _, tasks, episodes, required = SHIPPED[name]

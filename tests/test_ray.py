@@ -1,4 +1,4 @@
-"""Episodes as Ray tasks (``--ray``, act3d.sim.workers): results in job order and identical to the local
+"""Episodes as Ray tasks (``--ray``, act3d.sim.runner.workers): results in job order and identical to the local
 pool under the same seeds (recorded demo arrays, evaluation records), the shared settings loaded once per
 worker process, an episode whose worker process died run again (each result once), and one-line errors
 for a wrong address, a missing ``ray`` install and ``act3d eval --device cuda`` without CUDA.
@@ -21,7 +21,7 @@ ray = pytest.importorskip("ray")  # installed by `make test` (the `ray` extra); 
 
 from act3d.cli import main  # noqa: E402
 from act3d.sim.env import EnvConfig  # noqa: E402
-from act3d.sim.workers import run_jobs, shared  # noqa: E402
+from act3d.sim.runner.workers import run_jobs  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -36,15 +36,16 @@ def cluster():
     ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
 
 
-def _remember(job: int):
-    """The worker's process id and every job this process's copy of the shared list has seen."""
-    seen = shared("seen")
+def _remember(job: int, worker):
+    """The worker's process id and every job this process's copy of the settings' list has seen."""
+    seen = worker.settings["seen"]
     seen.append(job)
-    return os.getpid(), list(seen), shared("factor") * job
+    return os.getpid(), list(seen), worker.settings["factor"] * job
 
 
 def test_results_come_in_job_order_and_settings_load_once_per_worker_process(cluster, capsys):
-    results = list(run_jobs(list(range(8)), _remember, EnvConfig(), ray_address="auto", seen=[], factor=3))
+    results = list(run_jobs(list(range(8)), _remember, EnvConfig(), ray_address="auto",
+                            settings={"seen": [], "factor": 3}))
     assert [r[2] for r in results] == [3 * i for i in range(8)]
     by_process: dict[int, list[list[int]]] = {}
     for _, seen, _ in results:
@@ -59,7 +60,7 @@ def test_results_come_in_job_order_and_settings_load_once_per_worker_process(clu
     assert "8/8" in capsys.readouterr().err  # the progress bar
 
 
-def _die_once(job: tuple[int, str]):
+def _die_once(job: tuple[int, str], worker):
     """Kill this worker process the first time job 1 or 3 is seen; otherwise note the run and return."""
     i, folder = job
     if i in (1, 3) and not (Path(folder) / f"died_{i}").exists():
@@ -77,7 +78,7 @@ def test_an_episode_whose_worker_died_is_run_again_and_counted_once(cluster, tmp
     assert "5/5" in capsys.readouterr().err
 
 
-def _refuse(job: int):
+def _refuse(job: int, worker):
     from act3d.errors import ConfigError
 
     raise ConfigError(f"job {job}: refused")

@@ -7,7 +7,7 @@ import pytest
 
 from act3d import geometry
 from act3d.errors import FieldError, ObservationError, OutOfWorkspaceError
-from act3d.robot.sensors import (
+from act3d.real_robot.sensors import (
     WorkspaceCheck,
     camera_view,
     check_workspace,

@@ -16,10 +16,10 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from act3d.policy import Act3DPolicy
-from act3d.robot import wire
-from act3d.robot.client import PolicyClient, ServerError
-from act3d.robot.sensors import depth_to_millimetres
-from act3d.robot.serve import PolicyServer, model_workspace
+from act3d.real_robot import wire
+from act3d.real_robot.client import PolicyClient, ServerError
+from act3d.real_robot.sensors import depth_to_millimetres
+from act3d.real_robot.serve import PolicyServer, model_workspace
 from act3d.types import Observation
 
 CAMERAS = ["front", "left"]

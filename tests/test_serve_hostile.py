@@ -27,9 +27,9 @@ from act3d.errors import InputError
 from act3d.model import language
 from act3d.model.ghost_points import sample_in_ball, sample_in_box
 from act3d.policy import Act3DPolicy
-from act3d.robot import wire
-from act3d.robot.client import PolicyClient
-from act3d.robot.serve import PolicyServer, model_workspace
+from act3d.real_robot import wire
+from act3d.real_robot.client import PolicyClient
+from act3d.real_robot.serve import PolicyServer, model_workspace
 from act3d.types import Observation
 
 CAMERAS = ["front", "left"]
@@ -253,7 +253,7 @@ MEMORY_PROBE = textwrap.dedent(r"""
     import json, resource, sys
     import msgpack
     from act3d.errors import FieldError
-    from act3d.robot import wire
+    from act3d.real_robot import wire
     assert "torch" not in sys.modules
     MiB = 2**20
     size = wire.DEFAULT_MAX_SIZE  # the largest message the server accepts by default

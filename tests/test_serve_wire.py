@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from act3d.errors import FieldError, OutOfWorkspaceError
-from act3d.robot import wire
+from act3d.real_robot import wire
 from act3d.types import CameraObservation, Keypose, Observation
 
 

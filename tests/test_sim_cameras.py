@@ -7,8 +7,8 @@ pytest.importorskip("mujoco")
 pytest.importorskip("robosuite")
 
 from act3d.geometry import is_rigid_transform, lift_depth, project_points  # noqa: E402
-from act3d.sim.cameras import CAMERA_NAMES, DEFAULT_CAMERAS, CameraRenderer, perturb_cameras, set_camera_pose  # noqa: E402
-from act3d.sim.scene import TABLE_TOP_Z, Scene, build_model  # noqa: E402
+from act3d.sim.world.cameras import CAMERA_NAMES, DEFAULT_CAMERAS, CameraRenderer, perturb_cameras, set_camera_pose  # noqa: E402
+from act3d.sim.world.scene import TABLE_TOP_Z, Scene, build_model  # noqa: E402
 
 HALF = 0.03
 BLOCK = (

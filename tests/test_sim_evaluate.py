@@ -12,8 +12,8 @@ pytest.importorskip("mujoco")
 
 from act3d.cli import main  # noqa: E402
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig  # noqa: E402
-from act3d.sim.evaluate import evaluate  # noqa: E402
-from act3d.sim.experts import expert_factory  # noqa: E402
+from act3d.sim.runner.evaluate import evaluate  # noqa: E402
+from act3d.sim.runner.expert_policy import expert_factory  # noqa: E402
 from act3d.sim.tasks import TASKS  # noqa: E402
 from act3d.types import Keypose  # noqa: E402
 from act3d.viz.project import keypose_video_frame  # noqa: E402
@@ -63,14 +63,14 @@ class IntoTheTable:
     """A policy that always asks for a top-down grip with the closed fingertips a few millimetres into the table."""
 
     def predict(self, observation):
-        from act3d.sim.scene import TABLE_TOP_Z
         from act3d.sim.tasks.base import top_down_quat
+        from act3d.sim.world.scene import TABLE_TOP_Z
 
         return Keypose(np.array([0.5, 0.0, TABLE_TOP_Z + 0.005]), top_down_quat(0.0), False)
 
 
 def test_goal_backoff_is_off_by_default_and_counted_when_on():
-    from act3d.sim.planner import PlannerConfig
+    from act3d.sim.motion.planner import PlannerConfig
 
     off = evaluate(IntoTheTable(), ["reach_target"], episodes=1, max_keyposes=2, cameras=False, stop_on_repeat=False)
     ep = off["episodes"][0]

@@ -9,10 +9,10 @@ pytest.importorskip("mujoco")
 pytest.importorskip("ompl")
 
 from act3d.geometry import quat_angle  # noqa: E402
-from act3d.sim.executor import KeyposeExecutor  # noqa: E402
-from act3d.sim.planner import PlanningError  # noqa: E402
-from act3d.sim.scene import TABLE_TOP_Z, Scene, build_model  # noqa: E402
+from act3d.sim.motion.executor import KeyposeExecutor  # noqa: E402
+from act3d.sim.motion.planner import PlanningError  # noqa: E402
 from act3d.sim.tasks.base import top_down_quat  # noqa: E402
+from act3d.sim.world.scene import TABLE_TOP_Z, Scene, build_model  # noqa: E402
 from act3d.types import Keypose  # noqa: E402
 
 # a wall across the table, 15 cm tall (below the gripper's rest pose), between START and GOAL
@@ -100,7 +100,7 @@ def test_the_path_search_budget_is_collision_checks_so_a_slower_machine_plans_th
     same path, and a budget too small for the wall gives ``no_path``."""
     import time
 
-    from act3d.sim.planner import MotionPlanner, PlannerConfig
+    from act3d.sim.motion.planner import MotionPlanner, PlannerConfig
 
     def planned(config, delay):
         ex = _executor(wall_scene)
@@ -180,7 +180,7 @@ def test_a_goal_where_the_gripper_collides_is_rejected_at_the_first_ik_solution(
 
 
 def test_backoff_distances_step_up_to_the_limit():
-    from act3d.sim.executor import backoff_distances
+    from act3d.sim.motion.executor import backoff_distances
 
     assert backoff_distances(0.0, 0.0025) == []
     assert np.allclose(backoff_distances(0.01, 0.0025), [0.0025, 0.005, 0.0075, 0.01])
@@ -192,7 +192,7 @@ def test_backoff_distances_step_up_to_the_limit():
                                           ("goal_backoff_step", 0.0)])
 def test_planner_config_refuses_a_bad_goal_backoff_by_name(field, value):
     from act3d.errors import ConfigError
-    from act3d.sim.planner import PlannerConfig
+    from act3d.sim.motion.planner import PlannerConfig
 
     with pytest.raises(ConfigError, match=field):
         PlannerConfig(**{field: value})
@@ -202,7 +202,7 @@ def test_goal_backoff_executes_a_goal_a_few_mm_inside_an_object_moved_back_along
     """The fingertips 5 mm into the wall: refused by default (``goal_in_collision``); with ``goal_backoff`` the
     executor moves the goal back along the gripper's approach axis (up, for a top-down grasp) by the
     smallest step that plans, gets there without touching the wall, and reports how far it moved it."""
-    from act3d.sim.planner import PlannerConfig
+    from act3d.sim.motion.planner import PlannerConfig
 
     above = np.array([0.5, 0.0, TABLE_TOP_Z + WALL_H + 0.1])
     touching = np.array([0.5, 0.0, TABLE_TOP_Z + WALL_H + 0.005])
@@ -240,7 +240,7 @@ def test_goal_backoff_executes_a_goal_a_few_mm_inside_an_object_moved_back_along
 
 def test_goal_backoff_does_not_rescue_a_goal_deep_inside_an_object(free_scene):
     """3 cm below the table top, 1 cm of backoff is not enough: still ``goal_in_collision``, robot unmoved."""
-    from act3d.sim.planner import PlannerConfig
+    from act3d.sim.motion.planner import PlannerConfig
 
     free_scene.reset_robot()
     ex = KeyposeExecutor(free_scene, PlannerConfig(goal_backoff=0.01), seed=0)

@@ -7,7 +7,7 @@ pytest.importorskip("mujoco")
 
 from act3d.geometry import quat_from_axis_angle, quat_multiply  # noqa: E402
 from act3d.sim.env import EVAL_SEED_OFFSET, SimEnv  # noqa: E402
-from act3d.sim.failures import RULES, categorise, object_points  # noqa: E402
+from act3d.sim.runner.failures import RULES, categorise, object_points  # noqa: E402
 from act3d.sim.tasks import TASKS  # noqa: E402
 from act3d.types import Keypose  # noqa: E402
 
@@ -23,7 +23,7 @@ def episode():
         if task not in cache:
             env = SimEnv(task)
             env.reset(SEED, 0, cameras=False)
-            cache[task] = (env.task.expert(env.scene), object_points(task, env.scene))
+            cache[task] = (env.task.expert(env.scene), object_points(task, env))
             env.close()
         return cache[task]
 
@@ -108,7 +108,7 @@ def test_pick_and_lift_repeats_skips_symmetry_and_rotation(episode):
 def test_slide_pushing_toward_the_other_target_is_wrong_object():
     env = SimEnv("slide_block_to_target")
     env.reset(SEED, 0, cameras=False)
-    expert, objects = env.task.expert(env.scene), object_points("slide_block_to_target", env.scene)
+    expert, objects = env.task.expert(env.scene), object_points("slide_block_to_target", env)
     distractors = env.task.distractor_experts(env.scene)
     env.close()
     assert len(distractors) == 1 and len(distractors[0]) == len(expert)
@@ -141,7 +141,7 @@ def test_stacking_another_block_than_the_experts_is_judged_on_the_plan_it_follow
     env = SimEnv("stack_blocks_on_block")
     env.reset(SEED, 1, cameras=False)  # stack of 3: two of the three other blocks, in either order
     task = "stack_blocks_on_block"
-    expert, objects = env.task.expert(env.scene), object_points(task, env.scene)
+    expert, objects = env.task.expert(env.scene), object_points(task, env)
     equivalents = env.task.equivalent_experts(env.scene)
     base = env.scene.body_pose("block0")[0]
     env.close()

@@ -9,8 +9,8 @@ from mink.solve_ik import build_ik
 
 import act3d.sim  # noqa: F401  (headless rendering setup before mujoco models are built)
 from act3d.geometry import quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
-from act3d.sim.ik import SiteIK
-from act3d.sim.scene import GRIP_SITE, HOME_QPOS, robot_model
+from act3d.sim.motion.ik import SiteIK
+from act3d.sim.world.scene import GRIP_SITE, HOME_QPOS, robot_model
 
 POSTURE_COST = 1e-3
 

@@ -5,7 +5,7 @@ import subprocess
 import sys
 
 SCRIPT = """
-import act3d.sim  # sets MUJOCO_GL=egl and loads Triton first
+import act3d.sim.world.cameras  # act3d.sim sets MUJOCO_GL=egl; the renderer's module loads Triton first
 import mujoco
 m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size="0.1"/></worldbody></mujoco>')
 r = mujoco.Renderer(m, 32, 32)

@@ -11,15 +11,15 @@ import act3d.sim  # noqa: F401  (headless GL set-up before any rendering)
 from act3d.data.store import DemoReader, DemoWriter
 from act3d.errors import ConfigError
 from act3d.sim.env import EnvConfig, SimEnv
-from act3d.sim.record import check_render_quality_matches, record_episode
-from act3d.sim.render_quality import (
+from act3d.sim.runner.expert_demos import check_render_quality_matches, record_episode
+from act3d.sim.world.render_quality import (
     DECIMATE_MIN_FACES,
     RENDER_QUALITIES,
     checkpoint_render_quality,
     render_quality,
 )
-from act3d.sim.scene import HIDDEN_GEOM_GROUP, build_model
-from act3d.train.data import prepare_data
+from act3d.sim.world.scene import HIDDEN_GEOM_GROUP, build_model
+from act3d.train.training_data import prepare_data
 
 
 def _meshes(model):

@@ -8,7 +8,7 @@ pytest.importorskip("mujoco")
 pytest.importorskip("robosuite")
 
 from act3d.sim.env import SimEnv  # noqa: E402
-from act3d.sim.record import record_episode  # noqa: E402
+from act3d.sim.runner.expert_demos import record_episode  # noqa: E402
 from act3d.sim.tasks import TASKS, get_task  # noqa: E402
 from act3d.sim.tasks.base import top_down_quat  # noqa: E402
 

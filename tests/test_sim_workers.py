@@ -1,4 +1,4 @@
-"""Worker pools (act3d.sim.workers): results in order, and workers that exit cleanly (no leaked semaphores)."""
+"""Worker pools (act3d.sim.runner.workers): results in order, and workers that exit cleanly (no leaked semaphores)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import textwrap
 SCRIPT = textwrap.dedent('''
     import multiprocessing as mp
     from act3d.sim.env import EnvConfig
-    from act3d.sim.workers import run_jobs
+    from act3d.sim.runner.workers import run_jobs
 
     _HELD = []
 
-    def job(i):
+    def job(i, worker):
         _HELD.append(mp.get_context("spawn").RLock())  # a named semaphore held by the worker (as tqdm's lock)
         return 2 * i
 

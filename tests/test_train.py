@@ -14,10 +14,11 @@ from act3d.model import Act3D
 from act3d.policy import Act3DPolicy
 from act3d.train.checkpoint import latest_checkpoint, list_checkpoints, read_train_config
 from act3d.train.config import ConfigError, TrainConfig
-from act3d.train.data import prepare_data
-from act3d.train.loop import extend_run, resume_config, train
+from act3d.train.loop import train
 from act3d.train.optim import learning_rate
+from act3d.train.resume import extend_run, resume_config
 from act3d.train.sampling import StepBatches, sampling_groups
+from act3d.train.training_data import prepare_data
 from act3d.train.validation import evaluate, task_names
 
 
@@ -177,26 +178,6 @@ def test_sampling_groups_by_keypose_or_by_demo(demos, tmp_path):
     assert [len(g) for g in by_demo] == [5, 5, 5, 5]  # 5 keyposes per synthetic demo
     assert sorted(i for g in by_demo for i in g) == data.train_indices
     assert all(len({data.train.items[i][0] for i in g}) == 1 for g in by_demo)
-
-
-def test_task_weights_repeat_a_tasks_groups_and_name_unknown_tasks(tmp_path):
-    lift, push = write_demos(tmp_path / "lift.hdf5", 2, "lift_box"), write_demos(tmp_path / "push.hdf5", 2, "push_box")
-    data = prepare_data(tiny_config([lift, push], tmp_path / "o"))
-    task_of = {i: data.train.episodes[data.train.items[i][0]].task for i in data.train_indices}
-    plain = sampling_groups(data, "episode")
-    weighted = sampling_groups(data, "episode", {"push_box": 3})
-    assert collections.Counter(task_of[g[0]] for g in plain) == {"lift_box": 2, "push_box": 2}
-    assert collections.Counter(task_of[g[0]] for g in weighted) == {"lift_box": 2, "push_box": 6}
-    pushes = [g for g in plain if task_of[g[0]] == "push_box"]
-    assert sorted(map(tuple, weighted)) == sorted(map(tuple, plain + pushes * 2))
-    by_keypose = sampling_groups(data, "keypose", {"lift_box": 2})
-    assert collections.Counter(task_of[g[0]] for g in by_keypose) == {"lift_box": 20, "push_box": 10}
-    # a stream over the weighted groups visits push_box's demos 3x as often
-    seen = collections.Counter(task_of[i] for batch in StepBatches(weighted, 4, seed=0, start=0, stop=200)
-                               for _, i in batch)
-    assert seen["push_box"] == 3 * seen["lift_box"]
-    with pytest.raises(ConfigError, match=r"data.task_weights: no demo of \['stack'\]"):
-        prepare_data(tiny_config([lift, push], tmp_path / "o", "data.task_weights.stack=2"))
 
 
 def test_learning_rate_warmup_and_schedules():

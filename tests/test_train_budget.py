@@ -19,8 +19,9 @@ from act3d.train.budget import (
 )
 from act3d.train.checkpoint import list_checkpoints, read_train_config
 from act3d.train.config import ConfigError, TrainConfig
-from act3d.train.loop import extend_run, keep_decided_steps, resume_config, train
+from act3d.train.loop import train
 from act3d.train.optim import learning_rate
+from act3d.train.resume import extend_run, keep_decided_steps, resume_config
 
 
 def test_validations_between_counts_the_multiples_and_the_end():

@@ -2,7 +2,6 @@
 ``act3d train --procs 2`` (:func:`train_in_processes`) trains the same way; two torchrun "nodes" on this
 machine (c10d rendezvous on 127.0.0.1) train one run; resume checks the number of processes."""
 
-import json
 import os
 import socket
 import subprocess
@@ -139,28 +138,3 @@ def test_resume_refuses_another_number_of_processes(tmp_path):
     config.optim.steps = 4
     with pytest.raises(ConfigError, match=r"trained by 1 process\(es\), this run has 2"):
         train_in_processes(config, 2, resume=True)
-
-
-FOCUS_SCRIPT = """
-import json, os, sys
-sys.path.insert(0, {tests!r})
-from fixtures_train import tiny_config
-from act3d.train import loop
-
-drawn_with = []  # the miss rates each of this rank's loaders was built with
-build = loop.step_loader
-loop.step_loader = lambda *args: (drawn_with.append(args[5]), build(*args))[1]
-config = tiny_config({data!r}, {out!r}, "optim.steps=4", "checkpoint.every=4", "data.val_fraction=0.25",
-                     "data.sample_by=episode", "data.keypose_focus=0.25", "log.val_every=2")
-loop.train(config)
-with open(os.path.join({out!r}, "rank" + os.environ["RANK"] + ".json"), "w") as f:
-    json.dump(drawn_with, f)
-"""
-
-
-def test_keypose_focus_gives_every_rank_rank_0s_validation_miss_rates(tmp_path):
-    """Only rank 0 validates; after its validation at step 2 both ranks draw with its miss rates."""
-    _, out = _two_ranks(tmp_path, FOCUS_SCRIPT)
-    r0, r1 = (json.loads((out / f"rank{r}.json").read_text()) for r in range(2))
-    assert r0[0] is None and len(r0) == 2 and set(r0[1]) == {"lift_box"} and r0[1]["lift_box"]  # step 0, step 2
-    assert r1 == r0

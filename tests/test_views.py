@@ -11,7 +11,7 @@ from act3d.data.store import DemoReader, DemoWriter
 from act3d.errors import FieldError
 from act3d.model import Act3D, Act3DConfig
 from act3d.policy import Act3DPolicy
-from act3d.robot import wire
+from act3d.real_robot import wire
 from act3d.types import CameraObservation, Observation
 from act3d.views import check_view, view_tensors
 

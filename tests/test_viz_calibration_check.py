@@ -7,7 +7,7 @@ from PIL import Image
 
 from act3d import cli
 from act3d.sim.env import SimEnv
-from act3d.sim.robot import SimRobot
+from act3d.sim.sim_robot import SimRobot
 from act3d.viz.calibration_check import calibration_check
 from act3d.viz.project import project_to_image
 

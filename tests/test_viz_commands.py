@@ -98,7 +98,7 @@ def test_demo_viewer_and_video_overlay_do_not_import_the_model():
 
 
 def test_act3d_viz_from_a_live_simulator_episode(tmp_path, capsys):
-    from act3d.sim.cameras import DEFAULT_CAMERAS
+    from act3d.sim.world.cameras import DEFAULT_CAMERAS
 
     cameras = [c.name for c in DEFAULT_CAMERAS]
     cfg = Act3DConfig(backbone="none", language="minilm", embedding_dim=24, num_heads=2, num_ghost_points_eval=300,

@@ -12,8 +12,8 @@ from fixtures_models import tiny_model
 
 from act3d.errors import FieldError
 from act3d.policy import Act3DPolicy
-from act3d.robot import wire
-from act3d.robot.serve import PolicyServer, model_workspace
+from act3d.real_robot import wire
+from act3d.real_robot.serve import PolicyServer, model_workspace
 from act3d.types import Observation
 
 CAMERAS = ["front", "left"]

@@ -9,12 +9,13 @@ Its ``__post_init__`` may add range checks raising :class:`ConfigError`; they ru
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import json
 import typing
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any, ClassVar, TypeVar
 
 from pydantic import BeforeValidator, ConfigDict, Strict, TypeAdapter, ValidationError
 
@@ -56,7 +57,14 @@ def build(cls: type[T], data: Any) -> T:
 
 
 class TypedConfig:
-    """Base of a config dataclass: ``to_dict`` / ``from_dict`` / ``save`` (indented JSON, field order)."""
+    """Base of a config dataclass: ``to_dict`` / ``from_dict`` / ``save`` (indented JSON, field order).
+
+    ``RETIRED`` names fields that older versions had and this one removed, by dotted path, each with the value
+    that meant "off" and where the field last existed: a saved config (an old checkpoint) that holds the field
+    at that value loads as before; any other value is refused, naming the field.
+    """
+
+    RETIRED: ClassVar[dict[str, tuple[Any, str]]] = {}
 
     def to_dict(self) -> dict[str, Any]:
         return to_dict(self)
@@ -64,10 +72,30 @@ class TypedConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]):
         """Build from a (possibly partial) dict over the defaults; unknown keys / wrong types -> ConfigError."""
-        return build(cls, d)
+        return build(cls, drop_retired(d, cls.RETIRED))
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+
+def drop_retired(data: Any, retired: dict[str, tuple[Any, str]]) -> Any:
+    """``data`` without the retired fields (dotted paths) that hold their "off" value; a retired field with
+    another value -> :class:`ConfigError` naming it."""
+    if not retired or not isinstance(data, dict):
+        return data
+    data = copy.deepcopy(data)
+    for path, (off, where) in retired.items():
+        *parents, name = path.split(".")
+        node = data
+        for key in parents:
+            node = node.get(key) if isinstance(node, dict) else None
+        if not isinstance(node, dict) or name not in node:
+            continue
+        value = node.pop(name)
+        if value != off and not (isinstance(off, tuple | list) and list(off) == value):
+            raise ConfigError(f"{path}={value!r}: this option was removed (it last existed in {where}, where its "
+                              f"results are recorded); only its off value {off!r} is still read")
+    return data
 
 
 def to_dict(config: Any) -> dict[str, Any]:

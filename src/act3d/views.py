@@ -14,7 +14,7 @@ Conventions (:mod:`act3d.geometry`): intrinsics (3, 3) in pixels, pixel centres 
 (4, 4) T_world_camera, OpenCV axes; depth float32 metres, 0 / non-finite = invalid.
 
 Importing this module needs only numpy: torch is imported by the functions that build tensors, so the
-robot client (``act3d.robot``) validates and crops views without installing torch.
+robot client (``act3d.real_robot``) validates and crops views without installing torch.
 """
 
 from __future__ import annotations

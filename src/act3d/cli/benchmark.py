@@ -1,4 +1,4 @@
-"""``act3d benchmark``: demos -> train -> evaluate -> report (see :mod:`act3d.workflows.benchmark`)."""
+"""``act3d benchmark``: demos -> train -> evaluate -> report (see :mod:`act3d.workflows.demos_train_eval`)."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import sys
 from pathlib import Path
 
 from act3d.cli.sim import GOAL_BACKOFF_HELP, RAY_HELP
-from act3d.sim.render_quality import RENDER_QUALITIES
 from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
+from act3d.sim.world.render_quality import RENDER_QUALITIES
 
 
 def _run(args) -> int:
     from act3d.sim.task_names import parse_tasks
-    from act3d.workflows.benchmark import benchmark, format_duration
+    from act3d.workflows.demos_train_eval import benchmark, format_duration
 
     tasks = parse_tasks(args.tasks)  # each task once, in the order given
     command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None

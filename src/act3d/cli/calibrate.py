@@ -1,5 +1,5 @@
 """``act3d calibrate FOLDER``: a camera's hand-eye calibration from ChArUco board images
-(see :mod:`act3d.robot.calibration`).
+(see :mod:`act3d.real_robot.calibration`).
 
     act3d calibrate FOLDER --camera front --setup eye-to-hand [--intrinsics FX FY CX CY] [--out FILE]
 
@@ -43,7 +43,7 @@ def register(subparsers) -> None:
 def _calibrate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from act3d.robot.calibration import BoardSpec, calibrate, read_views, write_calibration
+    from act3d.real_robot.calibration import BoardSpec, calibrate, read_views, write_calibration
 
     board = BoardSpec(args.squares_x, args.squares_y, args.square_length, args.marker_length, args.dictionary)
     K = None

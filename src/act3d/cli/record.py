@@ -1,5 +1,5 @@
 """``act3d record``: record demonstrations on a robot, keyposes marked by the operator or found by the keypose
-rule (see :mod:`act3d.robot.recording`)."""
+rule (see :mod:`act3d.real_robot.operator_demos`)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ def load_robot(spec: str):
         raise ConfigError(f"robot: expected 'sim:TASK' or 'package.module:factory', got {spec!r}")
     if module == "sim":
         from act3d.sim.env import SimEnv
-        from act3d.sim.robot import SimRobot
+        from act3d.sim.sim_robot import SimRobot
         from act3d.sim.tasks import get_task
 
         try:
@@ -34,12 +34,12 @@ def load_robot(spec: str):
     missing = [m for m in ("get_observation", "move_to", "set_gripper") if not callable(getattr(robot, m, None))]
     if missing:
         raise ConfigError(f"robot: {spec!r} gave a {type(robot).__name__} without {', '.join(missing)}() "
-                          "(act3d.robot.control_loop.Robot)")
+                          "(act3d.real_robot.control_loop.Robot)")
     return robot
 
 
 def _run(args) -> int:
-    from act3d.robot.recording import RecordingConfig, record
+    from act3d.real_robot.operator_demos import RecordingConfig, record
 
     config = RecordingConfig(out=args.out, instruction=args.instruction, task=args.task or _task(args.robot),
                              mode=args.mode, rate=args.rate, demos=args.demos, append=args.append)
@@ -65,7 +65,8 @@ def register(subparsers) -> None:
         epilog="Keys (type, then Enter): Enter = start a demo / mark a keypose (marked mode), d = demo done, "
                "q = quit. Ctrl-C keeps every finished demo.")
     p.add_argument("--robot", required=True,
-                   help="'package.module:factory' (factory() -> a Robot, see act3d.robot.control_loop) or 'sim:TASK'")
+                   help="'package.module:factory' (factory() -> a Robot, see act3d.real_robot.control_loop) "
+                        "or 'sim:TASK'")
     p.add_argument("--out", required=True, help="HDF5 demo file to create (or add to, with --append)")
     p.add_argument("--append", action="store_true", help="add demos to an existing --out file")
     p.add_argument("--instruction", required=True, help="the language instruction stored with every demo")

@@ -1,4 +1,4 @@
-"""``act3d serve CHECKPOINT``: a checkpoint's policy behind a WebSocket (see :mod:`act3d.robot.serve`)."""
+"""``act3d serve CHECKPOINT``: a checkpoint's policy behind a WebSocket (see :mod:`act3d.real_robot.serve`)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import os
 import signal
 import threading
 
-from act3d.robot.sensors import WorkspaceCheck
-from act3d.robot.wire import DEFAULT_HOST, DEFAULT_MAX_SIZE, DEFAULT_PORT, TOKEN_ENV
+from act3d.real_robot.sensors import WorkspaceCheck
+from act3d.real_robot.wire import DEFAULT_HOST, DEFAULT_MAX_SIZE, DEFAULT_PORT, TOKEN_ENV
 
 log = logging.getLogger("act3d.serve")
 
@@ -31,7 +31,7 @@ def _serve(args) -> int:
     import torch
 
     from act3d.policy import Act3DPolicy
-    from act3d.robot.serve import PolicyServer, model_workspace
+    from act3d.real_robot.serve import PolicyServer, model_workspace
     from act3d.train.checkpoint import resolve_pretrained_model
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")

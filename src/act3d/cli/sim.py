@@ -6,8 +6,8 @@ import importlib
 import json
 
 from act3d.errors import ConfigError
-from act3d.sim.render_quality import RENDER_QUALITIES
 from act3d.sim.task_names import DEFAULT_TASKS, TASKS_HELP
+from act3d.sim.world.render_quality import RENDER_QUALITIES
 
 RAY_HELP = ("episodes as Ray tasks on a cluster: 'auto' (the running one), 'local' (a new one on this machine), "
             "HOST:PORT or ray://HOST:10001; default: --workers local processes (docs/scale.md)")
@@ -18,7 +18,7 @@ GOAL_BACKOFF_HELP = ("executor option, off by default: retry a keypose where the
 
 def _env_config(args):
     from act3d.sim.env import EnvConfig
-    from act3d.sim.planner import PlannerConfig
+    from act3d.sim.motion.planner import PlannerConfig
 
     if args.image_size < 16:
         raise ConfigError(f"--image-size must be >= 16, got {args.image_size}")
@@ -28,8 +28,8 @@ def _env_config(args):
 
 
 def _list(args) -> int:
-    from act3d.sim.suites import PERACT18_VARIATIONS, SUITES, missing_tasks
     from act3d.sim.tasks import TASKS
+    from act3d.sim.suites import PERACT18_VARIATIONS, SUITES, missing_tasks
 
     if args.suite is not None and args.suite not in SUITES:
         raise ConfigError(f"--suite: unknown suite {args.suite!r}; suites: {', '.join(SUITES)}")
@@ -56,7 +56,7 @@ def _list(args) -> int:
 
 
 def _demos(args) -> int:
-    from act3d.sim.record import record_demos
+    from act3d.sim.runner.expert_demos import record_demos
     from act3d.sim.task_names import parse_tasks
 
     stats = record_demos(parse_tasks(args.tasks), args.episodes, args.out, args.seed, args.workers, _env_config(args),
@@ -72,7 +72,7 @@ def _demos(args) -> int:
 def _load_policy(spec: str):
     """``expert`` or ``package.module:factory`` (a callable(env) -> policy, or a policy object)."""
     if spec == "expert":
-        from act3d.sim.experts import expert_factory
+        from act3d.sim.runner.expert_policy import expert_factory
 
         return expert_factory
     if ":" not in spec:
@@ -82,7 +82,7 @@ def _load_policy(spec: str):
 
 
 def _eval(args) -> int:
-    from act3d.sim.evaluate import evaluate
+    from act3d.sim.runner.evaluate import evaluate
     from act3d.sim.task_names import parse_tasks
     from act3d.viz.project import keypose_video_frame
 

@@ -36,7 +36,7 @@ def register(subparsers) -> None:
 def _train(args: argparse.Namespace) -> int:
     from act3d.train.config import load_train_config
     from act3d.train.local_processes import train_in_processes
-    from act3d.train.loop import extend_run, resume_config
+    from act3d.train.resume import extend_run, resume_config
 
     if args.extend and not args.resume:
         raise ConfigError("--extend: needs --resume (it extends an existing run)")

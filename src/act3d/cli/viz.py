@@ -45,8 +45,8 @@ def _sim_observation(policy, task: str, seed: int, variation: int | None):
     """First observation of a simulator episode (rendered at the policy's resolution) and the scripted
     expert's first keypose as the ground truth."""
     from act3d.sim.env import EnvConfig, SimEnv
-    from act3d.sim.experts import ExpertPolicy
-    from act3d.sim.render_quality import checkpoint_render_quality
+    from act3d.sim.runner.expert_policy import ExpertPolicy
+    from act3d.sim.world.render_quality import checkpoint_render_quality
 
     quality = checkpoint_render_quality(policy.model.config.extra)
     env = SimEnv(task, EnvConfig(image_size=policy.image_size[0], render_quality=quality))

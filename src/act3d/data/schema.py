@@ -25,7 +25,7 @@ from act3d.errors import DataError
 FORMAT_NAME = "act3d-demos"
 FORMAT_VERSION = 1
 #: ``metadata["source"]`` of demos recorded in the simulator. Such demos name the renderer preset of their
-#: images in ``metadata["render_quality"]`` (:mod:`act3d.sim.render_quality`); those recorded before the
+#: images in ``metadata["render_quality"]`` (:mod:`act3d.sim.world.render_quality`); those recorded before the
 #: presets existed have none and were rendered with ``full``.
 SIM_SOURCE = "act3d.sim"
 SIM_RENDER_QUALITY_BEFORE_PRESETS = "full"

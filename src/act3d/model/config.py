@@ -27,6 +27,9 @@ class Act3DConfig(typed_config.TypedConfig):
     """Hyper-parameters of the Act3D network. Lengths in metres."""
 
     __pydantic_config__ = STRICT
+    # options tried and not adopted (their runs: docs/results/); old checkpoints hold them switched off
+    RETIRED = {name: (off, "act3d commit 4f6c380") for name, off in
+               {"regress_offset": False, "ghost_at_gripper": False, "token_colour_cells": 1}.items()}
 
     # --- encoders (frozen) ---
     backbone: str = "efficientnet_lite0"
@@ -60,10 +63,6 @@ class Act3DConfig(typed_config.TypedConfig):
     # anchor, so stage 1 can learn the error of stage 0's selection (a few cm with 1,000 coarse ghost points in
     # a benchmark workspace) and the last stage the millimetre error of stage 1's.
     anchor_noise: float | CommaList[tuple[float, ...]] = 0.0
-    regress_offset: bool = False  # add a regressed offset to the last stage's selected point
-    # every stage also scores the current gripper position as one more ghost point, so a keypose that
-    # stays where the gripper is (a grasp or a release) can be chosen exactly (not in the paper)
-    ghost_at_gripper: bool = False
     # inference only (not in the paper): after the last stage, run the fine stages again this many times,
     # each pass anchored at the previous pass's final position, so the fine ghost points and the query (which
     # predicts the rotation) sit at the refined point, as in training, where they sit at the true position
@@ -82,10 +81,6 @@ class Act3DConfig(typed_config.TypedConfig):
     # add a learned embedding of each visual token's mean pixel colour (RGB of the pixels it lifts) to its
     # features: a direct colour cue for small objects when the backbone is not aligned with language
     token_colour: bool = False
-    # that colour as the mean of each of k x k sub-cells of the token's pixels (k = 2: 4 x 4 pixel cells of
-    # a coarse token, the 4 pixels of a fine one) instead of one mean: a small object covering a quarter of
-    # a coarse token keeps its colour; 1 or 2 (it must divide the fine tokens' 2-pixel stride)
-    token_colour_cells: int = 1
     # layer-normalise each visual token's FPN features (per token, over channels) before the colour embedding
     # and the language conditioning add to them (not in the paper): the raw FPN output is about 70x the colour
     # embedding's norm (benchmarks/bench_colour_share.py: 225 vs 3.2 per coarse token in the 71% checkpoint),
@@ -153,11 +148,6 @@ class Act3DConfig(typed_config.TypedConfig):
             raise ConfigError(
                 f"workspace_lower={self.workspace_lower} must be below workspace_upper={self.workspace_upper}"
             )
-        if self.token_colour_cells not in (1, 2):
-            raise ConfigError(f"token_colour_cells={self.token_colour_cells}: must be 1 or 2 (it divides the "
-                              "fine tokens' 2-pixel stride)")
-        if self.token_colour_cells > 1 and not self.token_colour:
-            raise ConfigError(f"token_colour_cells={self.token_colour_cells}: needs token_colour=true")
         if self.scene_crop_margin is not None and not self.scene_crop_margin >= 0:
             raise ConfigError(f"scene_crop_margin={self.scene_crop_margin}: must be >= 0 metres or None")
         temperatures = self.stage_temperatures()

@@ -16,7 +16,7 @@ def _valid_means(values: torch.Tensor, mask: torch.Tensor, cell: int) -> tuple[t
 
 
 def lift_tokens(
-    xyz: torch.Tensor, valid: torch.Tensor, stride: int, rgb: torch.Tensor | None = None, colour_cells: int = 1,
+    xyz: torch.Tensor, valid: torch.Tensor, stride: int, rgb: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Average the valid pixels of each non-overlapping ``stride`` x ``stride`` cell (one pooling
     pass for positions and colours).
@@ -24,28 +24,14 @@ def lift_tokens(
     Args:
         xyz: (N, 3, H, W) world metres per pixel. valid: (N, H, W) bool.
         rgb: optional (N, 3, H, W) colours in [0, 1].
-        colour_cells: k: a token's colour is the mean valid-pixel colour of each of its k x k equal sub-cells
-            (row-major), so an object covering part of a token keeps its colour; 1: the token's mean colour.
-            Must divide ``stride``.
     Returns:
         positions (N, 3, H/stride, W/stride) metres (0 where no valid pixel);
         token_valid (N, H/stride, W/stride) bool: at least one valid pixel under the token;
-        colours (N, 3 * k * k, H/stride, W/stride) (channel ``3 * (i * k + j) + c``: sub-cell row i,
-        column j, colour c; 0 where no valid pixel), or None without ``rgb``.
+        colours (N, 3, H/stride, W/stride): the mean valid-pixel colour (0 where none), or None without ``rgb``.
     """
-    if stride % colour_cells:
-        raise ValueError(f"colour_cells={colour_cells}: must divide the token stride {stride}")
-    mask = valid.unsqueeze(1)
-    if rgb is None or colour_cells == 1:
-        values = xyz if rgb is None else torch.cat([xyz, rgb.to(xyz.dtype)], dim=1)
-        means, count = _valid_means(values, mask, stride)
-        return means[:, :3], count[:, 0] > 0.5, (None if rgb is None else means[:, 3:])
-    positions, count = _valid_means(xyz, mask, stride)
-    cells, _ = _valid_means(rgb.to(xyz.dtype), mask, stride // colour_cells)  # (N, 3, k H/stride, k W/stride)
-    N, _, h, w = positions.shape
-    k = colour_cells
-    colours = cells.reshape(N, 3, h, k, w, k).permute(0, 3, 5, 1, 2, 4).reshape(N, 3 * k * k, h, w)
-    return positions, count[:, 0] > 0.5, colours
+    values = xyz if rgb is None else torch.cat([xyz, rgb.to(xyz.dtype)], dim=1)
+    means, count = _valid_means(values, valid.unsqueeze(1), stride)
+    return means[:, :3], count[:, 0] > 0.5, (None if rgb is None else means[:, 3:])
 
 
 def crop_to_box(xyz: torch.Tensor, valid: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor,

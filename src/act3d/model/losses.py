@@ -81,9 +81,6 @@ def act3d_loss(output: Act3DOutput, targets: Targets, config: Act3DConfig) -> di
         + config.gripper_loss_weight * terms["gripper"]
         + config.collision_loss_weight * terms["collision"]
     )
-    if output.offset is not None:
-        terms["offset"] = (output.position.float() - targets.position.float()).abs().sum(-1).mean()
-        total = total + config.position_loss_weight * terms["offset"]
     terms["total"] = total
     return terms
 

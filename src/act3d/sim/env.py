@@ -1,5 +1,10 @@
 """One task's simulated episode: reset from a seed, observe (four RGB-D views + proprioception),
-execute keyposes, latch success (checked after every control step)."""
+execute keyposes, latch success (checked after every control step).
+
+:class:`SimEnv` is the one door to the simulator for everything above it (the benchmark runner, the
+policy-server robot, the viewer): it also reports whether a keypose changed the scene
+(:attr:`~act3d.sim.motion.executor.ExecutionResult.scene_changed`), what the scripted expert would do in the
+episode (:meth:`SimEnv.expert_plans`) and where named objects are (:meth:`SimEnv.object_centres`)."""
 
 from __future__ import annotations
 
@@ -9,17 +14,29 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from act3d.errors import ConfigError
-from act3d.sim.cameras import DEFAULT_CAMERAS, CameraRenderer, CameraSpec, perturb_cameras, set_camera_pose
-from act3d.sim.controller import ControlConfig
-from act3d.sim.executor import ExecutionResult, KeyposeExecutor
-from act3d.sim.planner import PlannerConfig
-from act3d.sim.render_quality import DEFAULT_RENDER_QUALITY
-from act3d.sim.scene import Scene, build_model
+from act3d.sim.motion.controller import ControlConfig
+from act3d.sim.motion.executor import ExecutionResult, KeyposeExecutor
+from act3d.sim.motion.planner import PlannerConfig
 from act3d.sim.tasks import get_task
+from act3d.sim.world.cameras import DEFAULT_CAMERAS, CameraRenderer, CameraSpec, perturb_cameras, set_camera_pose
+from act3d.sim.world.render_quality import DEFAULT_RENDER_QUALITY
+from act3d.sim.world.scene import Scene, build_model
 from act3d.types import Keypose, Observation
 
 #: Evaluation seeds start here, so they never meet training seeds (0 .. EVAL_SEED_OFFSET - 1).
 EVAL_SEED_OFFSET = 1_000_000
+#: the largest change of any simulator joint or object coordinate (qpos) that counts as no change
+UNCHANGED_QPOS_TOL = 1e-5
+
+
+@dataclass
+class ExpertPlans:
+    """The scripted expert's keyposes for the current episode (``expert``), those of its other orders that solve
+    it as well (``equivalents``, e.g. another block first) and of the wrong objects (``distractors``)."""
+
+    expert: list[Keypose]
+    distractors: list[list[Keypose]]
+    equivalents: list[list[Keypose]]
 
 
 @dataclass
@@ -27,7 +44,7 @@ class EnvConfig:
     """image_size: square render resolution in pixels (128 on CPU, 256 as in the paper).
     camera_noise: std (metres) of a random per-episode offset of the fixed cameras' positions
     (0 = calibrated default viewpoints); their look-at targets move by half of it.
-    render_quality: a :mod:`act3d.sim.render_quality` preset (``full`` or ``fast``)."""
+    render_quality: a :mod:`act3d.sim.world.render_quality` preset (``full`` or ``fast``)."""
 
     image_size: int = 128
     render_quality: str = DEFAULT_RENDER_QUALITY
@@ -100,7 +117,24 @@ class SimEnv:
             listener(self)
 
     def step(self, keypose: Keypose) -> ExecutionResult:
-        return self.executor.execute(keypose)
+        """Execute ``keypose``; the result's ``scene_changed`` says whether any simulator coordinate moved by more
+        than :data:`UNCHANGED_QPOS_TOL` or the gripper command changed."""
+        before, grip = self.scene.data.qpos.copy(), self.executor.gripper_open
+        result = self.executor.execute(keypose)
+        result.scene_changed = not (grip == self.executor.gripper_open and
+                                    float(np.max(np.abs(self.scene.data.qpos - before))) <= UNCHANGED_QPOS_TOL)
+        return result
+
+    def expert_plans(self) -> ExpertPlans:
+        """What the task's scripted expert would do from the current state (call right after :meth:`reset`)."""
+        scene = self.scene
+        return ExpertPlans(self.task.expert(scene), self.task.distractor_experts(scene),
+                           self.task.equivalent_experts(scene))
+
+    def object_centres(self, bodies) -> dict[str, np.ndarray]:
+        """Body name -> (n, 3) world positions (metres) of the centres of the geoms of it and its sub-bodies, now."""
+        return {name: self.scene.data.geom_xpos[self.scene.subtree_geoms(name)].reshape(-1, 3).copy()
+                for name in bodies}
 
     def render(self) -> dict:
         """Camera name -> :class:`act3d.types.CameraObservation` of the current state."""

@@ -1,7 +1,7 @@
 """Training: ``train(config) -> TrainResult`` behind ``act3d train``, the quickstart and the benchmark.
 
 - :mod:`act3d.train.config`          ``TrainConfig`` (data, optim, log, checkpoint, model) and its loader
-- :mod:`act3d.train.data`            data checks, train / validation split, batch -> model inputs
+- :mod:`act3d.train.training_data`            data checks, train / validation split, batch -> model inputs
 - :mod:`act3d.train.sampling`        ``StepBatches``: batch ``s`` of rank ``r`` is a function of (seed, s, r)
 - :mod:`act3d.train.optim`           AdamW, learning-rate schedule, bf16 switch
 - :mod:`act3d.train.validation`      offline metrics on held-out demos

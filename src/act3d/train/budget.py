@@ -37,9 +37,15 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 
 import torch
 import torch.distributed as dist
+from tqdm import tqdm
+
+from act3d.train.config import TrainConfig
+from act3d.train.distributed import DistContext
+from act3d.train.optim import learning_rate
 
 MARGIN = 0.03  # of the budget, kept for the rate's variation over the rest of a run
 DECISION_FRACTION = 0.1  # of the configured optim.steps: where the run decides
@@ -181,3 +187,85 @@ class StepBudget:
         if world > 1:
             dist.all_reduce(need, op=dist.ReduceOp.MAX)
         return float(need[0]) >= self.seconds
+
+
+def begin_budget(config: TrainConfig) -> None:
+    """A new run with ``optim.minutes``: its cosine begins where the budget decides (``optim.restart_step``)."""
+    o = config.optim
+    if o.minutes is not None:
+        o.restart_step = max(o.restart_step, decision_step(o.warmup_steps, o.steps))
+
+
+class RunSteps:
+    """How many steps the run takes, step by step: ``optim.steps`` as configured, or with ``optim.minutes`` (and
+    the decision still ahead at ``start``) the count that the budget decides, decides again and cuts at its
+    deadline (module docstring). Each change is written into ``config.optim`` (so checkpoints save it) and
+    printed on the main rank. The loop makes one call per step, :meth:`after_step`; :attr:`total` is the count.
+    ``validating``: the run has validation data."""
+
+    def __init__(self, config: TrainConfig, d: DistContext, started: float, start: int, validating: bool):
+        self.config, self.d, self.validating = config, d, validating
+        self.total = config.optim.steps
+        o = config.optim
+        decided = o.minutes is None or start >= o.restart_step
+        self.clock = None if decided else StepBudget(o.minutes, started, start, o.restart_step)
+
+    def after_step(self, done: int, validate: Callable[[int, int, bool], float]) -> int:
+        """After step ``done``: ``validate(done, total, force)`` runs the validation when it is due at ``done`` of
+        ``total`` steps (or ``force``) and returns its seconds (0 when none ran); the budget times it, decides
+        there, decides again after a regular validation, or stops the run at its deadline. Returns the count."""
+        clock, d = self.clock, self.d
+        if clock is None:
+            validate(done, self.total, False)
+            return self.total
+        deciding = done == clock.decide_at  # the budget also times a validation here
+        clock.after_step(done)
+        if clock.decide_at < done < self.total and clock.out_of_time(done, d.device, d.world):
+            self._stop_at_deadline(done)
+        val_s = validate(done, self.total, deciding)
+        clock.exclude(val_s)
+        if deciding:
+            self._decide(done, val_s)
+        elif val_s > 0 and clock.decide_at < done < self.total:
+            self._redecide(done, val_s)
+        return self.total
+
+    def _decide(self, done: int, val_s: float) -> None:
+        """At the decision step, after its validation (``val_s`` seconds): the step count that fits."""
+        o, cap = self.config.optim, self.config.optim.steps
+        total, timings = self.clock.decide(done, val_s, cap, self.config.log.val_every, self.validating,
+                                           self.d.device, self.d.world)
+        o.steps = self.total = total
+        if self.d.main:
+            tqdm.write(f"act3d train: budget optim.minutes={o.minutes:g}: {timings['elapsed_s']:.0f} s spent "
+                       f"by step {done}, {timings['step_s']:.3f} s per step, {timings['val_s']:.0f} s per validation "
+                       f"-> optim.steps={total} (configured at most {cap}; {MARGIN:.0%} of the budget kept as margin)")
+
+    def _redecide(self, done: int, val_s: float) -> None:
+        """At a regular validation after the decision (``val_s`` seconds): the count again, with the cosine's start
+        moved so that the learning rate goes on from where it is."""
+        o = self.config.optim
+        old_total, lr = o.steps, learning_rate(done, self.config)
+        total, timings = self.clock.redecide(done, val_s, self.config.log.val_every, self.d.device, self.d.world)
+        if o.schedule == "cosine":
+            begin = max(o.warmup_steps, o.restart_step)
+            # never stretched so far that the cosine would begin inside the warm-up (the current count always fits)
+            total = max(done + 1, min(total, max(o.steps, longest_stretch(done, begin, o.steps, o.warmup_steps))))
+            if total != old_total:
+                o.restart_step = max(o.warmup_steps, round(stretched_restart(done, begin, o.steps, total)))
+        o.steps = self.total = total
+        if self.d.main and total != old_total:
+            tqdm.write(f"act3d train: budget optim.minutes={o.minutes:g} decided again at step {done}: "
+                       f"{timings['step_s']:.3f} s per step since the last decision, {timings['val_s']:.0f} s per "
+                       f"validation, {timings['elapsed_s']:.0f} s spent -> optim.steps={old_total} -> {total}, the "
+                       f"learning rate going on from {lr:.2e} (its cosine now from step {o.restart_step})")
+
+    def _stop_at_deadline(self, done: int) -> None:
+        """The budget ran out at step ``done``: it becomes the last step."""
+        lr = learning_rate(done - 1, self.config)  # the last step's, on the decided schedule
+        planned = self.total
+        self.config.optim.steps = self.total = done
+        if self.d.main:
+            tqdm.write(f"act3d train: budget optim.minutes={self.config.optim.minutes:g} reached at step {done} of "
+                       f"{planned} (the steps ran slower than at the decision): stopping there, with the learning "
+                       f"rate at {lr:.2e}")

@@ -30,7 +30,7 @@ import torch
 from act3d.atomic import replace_directory, usual_modes
 from act3d.errors import ConfigError
 from act3d.model import Act3D
-from act3d.model.act3d import WEIGHTS_NAME
+from act3d.model.pretrained import WEIGHTS_NAME
 
 PRETRAINED = "pretrained_model"
 TRAINING_STATE = "training_state"
@@ -93,12 +93,10 @@ def save_checkpoint(
     train_config: dict[str, Any],
     keep_last: int = 0,
     world_size: int = 1,
-    keypose_misses: dict[str, dict[int, float]] | None = None,
 ) -> Path:
     """Write checkpoint ``step`` atomically, point ``last`` at it, delete all but the newest
     ``keep_last`` (0 = keep all). ``model`` is the bare model (not a DDP wrapper); ``world_size``: the
-    run's number of processes and ``keypose_misses`` the sampling's last validation miss rates
-    (``data.keypose_focus``; None = none), both saved with the step. Returns its folder."""
+    run's number of processes, saved with the step. Returns its folder."""
     root = checkpoints_dir(output_dir)
     root.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(root)
@@ -110,10 +108,7 @@ def save_checkpoint(
         state.mkdir()
         torch.save(optimizer.state_dict(), state / OPTIMIZER_FILE)
         torch.save(_rng_state(), state / RNG_FILE)
-        saved = {"step": step, "world_size": world_size}
-        if keypose_misses is not None:
-            saved["keypose_misses"] = {t: {str(k): v for k, v in m.items()} for t, m in keypose_misses.items()}
-        (state / STEP_FILE).write_text(json.dumps(saved) + "\n")
+        (state / STEP_FILE).write_text(json.dumps({"step": step, "world_size": world_size}) + "\n")
         (state / TRAIN_CONFIG_FILE).write_text(json.dumps(train_config, indent=2) + "\n")
         usual_modes(tmp)
         replace_directory(tmp, final)
@@ -179,18 +174,12 @@ def remove_stale_temporaries(root: str | os.PathLike) -> list[Path]:
 
 
 def _step_file(checkpoint: str | os.PathLike) -> dict[str, Any]:
-    """The JSON saved with the step: step, world_size, and keypose_misses where the run had them."""
+    """The JSON saved with the step: step and world_size."""
     return json.loads((Path(checkpoint) / TRAINING_STATE / STEP_FILE).read_text())
 
 
 def read_step(checkpoint: str | os.PathLike) -> int:
     return int(_step_file(checkpoint)["step"])
-
-
-def read_keypose_misses(checkpoint: str | os.PathLike) -> dict[str, dict[int, float]] | None:
-    """The keypose miss rates saved with ``checkpoint`` (None if it has none)."""
-    saved = _step_file(checkpoint).get("keypose_misses")
-    return None if saved is None else {t: {int(k): float(v) for k, v in m.items()} for t, m in saved.items()}
 
 
 def read_world_size(checkpoint: str | os.PathLike) -> int | None:

@@ -43,14 +43,6 @@ class DataConfig:
     keyposes of one episode per sample (as the reference batches).
     sample_by: "keypose" = every training item equally often; "episode" = every demo equally often (a random
     item of it each time), so tasks with few keyposes per demo are not under-trained in a multi-task mix.
-    task_weights: {task: positive integer}: each demo (episode sampling) or keypose (keypose sampling) of that
-    task is visited that many times per epoch, tasks not named once; e.g. {"put_nut_on_peg": 4} trains that
-    task's demos 4x as often as the others'. Every named task must be in the training data.
-    keypose_focus: null = off; a number f > 0 (with sample_by="episode" and validation): after each validation,
-    a demo's keypose k is drawn with weight f + (the fraction of task's keypose-k held-out samples more than 2 cm
-    off), so the steps of a task that validation misses are trained more often while each task keeps its share
-    (e.g. 0.25: a keypose that every held-out demo misses is drawn 5x as often as one they all hit). The last
-    validation's miss rates are saved with each checkpoint, so a resumed run draws the same batches.
     auto_bounds: true = workspace box from the training data (+ bounds_margin metres), written into
     model.workspace_lower/upper; false = model.workspace_lower/upper as given (checked against the data).
     feature_cache: precompute the frozen backbone's maps once per stored frame (needs no rescale-crop, i.e.
@@ -73,8 +65,6 @@ class DataConfig:
     max_yaw: float = 0.0
     keyposes_per_item: int | None = None
     sample_by: str = "keypose"
-    task_weights: dict[str, int] = field(default_factory=dict)
-    keypose_focus: float | None = None
     auto_bounds: bool = True
     bounds_margin: float = 0.04
     feature_cache: bool = False
@@ -140,6 +130,9 @@ class TrainConfig(typed_config.TypedConfig):
     """Everything a training run depends on; saved as train_config.json in every checkpoint."""
 
     __pydantic_config__ = STRICT
+    # options tried and not adopted (their runs: docs/results/); old checkpoints hold them switched off
+    RETIRED = {**{f"model.{name}": value for name, value in Act3DConfig.RETIRED.items()},
+               "data.task_weights": ({}, "act3d commit 4f6c380"), "data.keypose_focus": (None, "act3d commit 4f6c380")}
 
     model: Act3DConfig = field(default_factory=Act3DConfig)
     data: DataConfig = field(default_factory=DataConfig)
@@ -173,18 +166,6 @@ class TrainConfig(typed_config.TypedConfig):
             raise ConfigError(f"data.keyposes_per_item={d.keyposes_per_item}: must be >= 1 or null")
         if d.sample_by not in ("keypose", "episode"):
             raise ConfigError(f"data.sample_by={d.sample_by!r}: must be 'keypose' or 'episode'")
-        for task, weight in d.task_weights.items():
-            if isinstance(weight, bool) or not isinstance(weight, int) or weight < 1:
-                raise ConfigError(f"data.task_weights[{task!r}]={weight!r}: must be a positive integer")
-        if d.keypose_focus is not None:
-            if isinstance(d.keypose_focus, bool) or not d.keypose_focus > 0:
-                raise ConfigError(f"data.keypose_focus={d.keypose_focus!r}: must be a number > 0 or null")
-            if d.sample_by != "episode":
-                raise ConfigError(f"data.keypose_focus: needs data.sample_by='episode' (it reweights the keyposes "
-                                  f"inside each demo), not {d.sample_by!r}")
-            if not (d.val_fraction > 0 or d.val_paths):
-                raise ConfigError("data.keypose_focus: needs validation data (data.val_fraction > 0 or "
-                                  "data.val_paths): its miss rates set the weights")
         if d.bounds_margin < 0:
             raise ConfigError(f"data.bounds_margin={d.bounds_margin}: must be >= 0")
         if d.num_workers < 0:

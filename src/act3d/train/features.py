@@ -96,7 +96,8 @@ class BackboneFeatureCache:
 
     def features(self, index: int) -> list[torch.Tensor]:
         """The cached maps of dataset item ``index``: list of (n_cam, C_i, h_i, w_i), float16 as stored
-        (callers convert once per batch, see ``act3d.train.data.batch_to_model``; callers must not modify them)."""
+        (callers convert once per batch, see ``act3d.train.training_data.batch_to_model``; callers must not
+        modify them)."""
         r, _, _, name = self._entry(index)
         entry = self._entries.get((r, name)) if self._entries is not None else None
         if entry is None:

@@ -16,7 +16,8 @@ import uuid
 
 from act3d.train.checkpoint import latest_checkpoint
 from act3d.train.config import ConfigError, TrainConfig
-from act3d.train.loop import TrainResult, check_resume_world, train
+from act3d.train.loop import TrainResult, train
+from act3d.train.resume import check_resume_world
 
 
 def _worker(config: dict, resume: bool, threads: int) -> TrainResult:

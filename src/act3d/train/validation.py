@@ -14,10 +14,10 @@ from act3d.model import Act3D, Targets, prediction_errors
 from act3d.model.losses import WITHIN_2CM, WITHIN_5MM, rotation_angle
 from act3d.progress import progress_bar
 from act3d.train.config import TrainConfig
-from act3d.train.data import TrainData, batch_to_model
 from act3d.train.distributed import DistContext
 from act3d.train.features import BackboneFeatureCache
 from act3d.train.sampling import in_order_batches, make_loader
+from act3d.train.training_data import TrainData, batch_to_model
 
 
 @torch.no_grad()

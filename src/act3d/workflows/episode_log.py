@@ -5,7 +5,7 @@ episodes again.
 One JSON object per line: first a header ``{"format": "act3d-episode-log", "format_version": 1,
 "identity": {...}}`` (what decides an episode's record: the checkpoint's weights and every evaluation
 setting that changes an episode), then ``{"run": r, "record": {...}}`` per finished episode
-(:func:`act3d.sim.evaluate.evaluate`'s episode records). Each line is flushed and synced to disk before
+(:func:`act3d.sim.runner.evaluate.evaluate`'s episode records). Each line is flushed and synced to disk before
 the next episode is saved. Resuming needs the same identity; tasks, episodes per task and runs may
 differ (an episode's record depends only on its run, task, seed and variation, and the identity), so
 an evaluation can also be extended with more of them.

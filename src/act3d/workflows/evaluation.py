@@ -1,6 +1,6 @@
 """``act3d eval``: a trained checkpoint in the simulation benchmark, as a report.
 
-Runs :func:`act3d.sim.evaluate.evaluate` ``runs`` times (run r uses episode seeds
+Runs :func:`act3d.sim.runner.evaluate.evaluate` ``runs`` times (run r uses episode seeds
 ``seed + r * episodes``, so runs see different episodes; the policy's sampling seed is ``seed + r``) and
 writes, into the output folder: ``results.json`` (every run, every episode, per-task mean and std of the
 success rate, failure categories), ``episodes.jsonl`` (each episode saved as it ends, so ``resume``
@@ -11,7 +11,7 @@ per task).
 The policy runs on ``device`` in every worker process: ``cpu``, ``cuda`` (refused before any work when
 this machine has no CUDA) or ``auto`` (CUDA where the worker process sees it, else the CPU; the choice
 for a Ray cluster whose head node has no GPU). Episodes run in local processes or as Ray tasks
-(``ray_address``, :func:`act3d.sim.workers.run_jobs`).
+(``ray_address``, :func:`act3d.sim.runner.workers.run_jobs`).
 
 ``goal_backoff`` (metres, 0 = off, the default) is the executor option ``PlannerConfig.goal_backoff``: a
 predicted keypose where the gripper collides is retried moved back along the gripper's approach axis, up to
@@ -32,7 +32,7 @@ from pathlib import Path
 import act3d
 from act3d.atomic import write_text
 from act3d.errors import ConfigError
-from act3d.model.act3d import WEIGHTS_NAME
+from act3d.model.pretrained import WEIGHTS_NAME
 from act3d.policy import Act3DPolicy
 from act3d.train.checkpoint import resolve_pretrained_model
 from act3d.workflows.episode_log import EpisodeLog
@@ -139,7 +139,7 @@ def markdown_table(summary: dict) -> str:
 
 def failure_table(summary: dict) -> str:
     """Failed episodes per task and category (summed over runs); a column per category that occurs."""
-    from act3d.sim.failures import CATEGORIES
+    from act3d.sim.runner.failures import CATEGORIES
 
     totals = {c: sum(s["failure_categories"].get(c, 0) for s in summary["tasks"].values()) for c in CATEGORIES}
     used = [c for c in CATEGORIES if totals[c]]
@@ -179,11 +179,11 @@ def decisive_keypose_table(runs: list[dict]) -> str:
 
 
 def category_definitions() -> str:
-    """The failure categories' definitions as a Markdown list (rules: :mod:`act3d.sim.failures`)."""
-    from act3d.sim.failures import DEFINITIONS
+    """The failure categories' definitions as a Markdown list (rules: :mod:`act3d.sim.runner.failures`)."""
+    from act3d.sim.runner.failures import DEFINITIONS
 
     return ("\nEach failed episode has one category, from its first decisive keypose compared with the scripted "
-            "expert's keypose for the same episode (`act3d.sim.failures`):\n\n"
+            "expert's keypose for the same episode (`act3d.sim.runner.failures`):\n\n"
             + "".join(f"- `{c}`: {d}\n" for c, d in DEFINITIONS.items()))
 
 
@@ -234,9 +234,9 @@ def evaluate_checkpoint(
     ``replace_other=True`` replaced by a new one."""
     from act3d.model import Act3DConfig
     from act3d.sim.env import EnvConfig
-    from act3d.sim.evaluate import evaluate
-    from act3d.sim.planner import PlannerConfig
-    from act3d.sim.render_quality import checkpoint_render_quality
+    from act3d.sim.motion.planner import PlannerConfig
+    from act3d.sim.runner.evaluate import evaluate
+    from act3d.sim.world.render_quality import checkpoint_render_quality
     from act3d.viz.project import keypose_video_frame
 
     if runs < 1:

@@ -31,7 +31,7 @@ def quickstart(out: str | Path = "outputs/quickstart", tasks: list[str] | None =
                eval_episodes: int = 25, workers: int = 2, overrides: list[str] | None = None) -> dict:
     """Demos -> training -> evaluation. Returns timings (seconds) and the evaluation summary."""
     from act3d.sim.env import EnvConfig
-    from act3d.sim.record import record_demos
+    from act3d.sim.runner.expert_demos import record_demos
     from act3d.train.checkpoint import latest_checkpoint
     from act3d.train.config import load_train_config
     from act3d.train.loop import train

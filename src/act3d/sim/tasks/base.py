@@ -10,7 +10,7 @@ from typing import ClassVar
 import numpy as np
 
 from act3d.geometry import matrix_to_quat, quat_from_axis_angle, quat_to_matrix
-from act3d.sim.scene import TABLE_TOP_Z, Scene
+from act3d.sim.world.scene import TABLE_TOP_Z, Scene
 from act3d.types import Keypose
 
 #: Colour names and RGBA, as in RLBench's colour variations.
@@ -195,14 +195,14 @@ class Task:
 
     def distractor_experts(self, scene: Scene) -> list[list[Keypose]]:
         """The expert's keyposes had each distractor been the named object, one list per distractor (called
-        after reset; for :mod:`act3d.sim.failures`). Empty by default: a task implements it where the
+        after reset; for :mod:`act3d.sim.runner.failures`). Empty by default: a task implements it where the
         keypose that depends on the choice lies at no object (so a wrong choice cannot be told by the
         nearest object), e.g. the point behind a block, opposite the named target."""
         return []
 
     def equivalent_experts(self, scene: Scene) -> list[list[Keypose]]:
         """Other keypose lists that solve the episode as well as :meth:`expert`, e.g. the same moves in
-        another order of interchangeable objects (called after reset; for :mod:`act3d.sim.failures`, which
+        another order of interchangeable objects (called after reset; for :mod:`act3d.sim.runner.failures`, which
         judges an episode on the one that the most of its keyposes matched). Empty by default: one way to solve it."""
         return []
 

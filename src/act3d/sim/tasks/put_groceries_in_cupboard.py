@@ -45,7 +45,6 @@ from pathlib import Path
 import numpy as np
 
 from act3d.geometry import quat_to_matrix
-from act3d.sim.scene import ROBOT_BASE_IN_ROBOSUITE
 from act3d.sim.tasks.base import (
     TABLE_TOP_Z,
     ChoiceTask,
@@ -57,6 +56,7 @@ from act3d.sim.tasks.base import (
     yaw_of,
     z_quat,
 )
+from act3d.sim.world.scene import ROBOT_BASE_IN_ROBOSUITE
 
 #: robosuite's object models (meshes under ``meshes/``, textures under ``../textures/``).
 ASSETS = Path(importlib.util.find_spec("robosuite").submodule_search_locations[0]) / "models" / "assets"

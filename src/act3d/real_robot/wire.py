@@ -39,7 +39,7 @@ import numpy as np
 
 from act3d import geometry
 from act3d.errors import FieldError, InputError, ObservationError, OutOfWorkspaceError
-from act3d.robot.sensors import DEPTH_UNITS, depth_to_metres, depth_to_millimetres
+from act3d.real_robot.sensors import DEPTH_UNITS, depth_to_metres, depth_to_millimetres
 from act3d.types import CameraObservation, Keypose, Observation
 from act3d.views import check_view
 

@@ -28,5 +28,5 @@ class ExpertPolicy:
 
 
 def expert_factory(env: SimEnv) -> ExpertPolicy:
-    """Policy factory for :func:`act3d.sim.evaluate.evaluate` (picklable, for worker processes)."""
+    """Policy factory for :func:`act3d.sim.runner.evaluate.evaluate` (picklable, for worker processes)."""
     return ExpertPolicy(env)

@@ -1,12 +1,12 @@
-"""The simulator as a :class:`act3d.robot.control_loop.Robot`, so the real-robot path (server, client, control loop)
-runs end to end without hardware."""
+"""The simulator as a :class:`act3d.real_robot.control_loop.Robot`, so the real-robot path (server, client,
+control loop) runs end to end without hardware."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from act3d.sim.env import SimEnv
-from act3d.sim.executor import ExecutionResult
+from act3d.sim.motion.executor import ExecutionResult
 from act3d.types import Keypose, Observation
 
 
@@ -43,7 +43,7 @@ class SimRobot:
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The arm's 7 joint positions (rad) and velocities (rad/s), for recording
-        (:class:`act3d.robot.recording.JointStateRobot`)."""
+        (:class:`act3d.real_robot.operator_demos.JointStateRobot`)."""
         return self.env.scene.arm_q(), self.env.scene.arm_qd()
 
     def close(self) -> None:

@@ -20,8 +20,8 @@ from act3d.data.keyposes import detect_keyposes, motion_span
 from act3d.data.schema import SIM_SOURCE, CameraFrames, Demo, sim_render_quality
 from act3d.errors import ConfigError
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig, SimEnv
+from act3d.sim.runner.workers import Worker, run_jobs
 from act3d.sim.tasks import get_task
-from act3d.sim.workers import run_jobs, worker_env
 
 
 @dataclass
@@ -130,9 +130,9 @@ def record_episode(env: SimEnv, seed: int, variation: int | None = None, render:
 
 
 # -- many episodes, several processes -------------------------------------------------------------
-def _record_job(job: tuple[str, int, int | None, bool]) -> EpisodeResult:
+def _record_job(job: tuple[str, int, int | None, bool], worker: Worker) -> EpisodeResult:
     task, seed, variation, render = job
-    return record_episode(worker_env(task), seed, variation, render)
+    return record_episode(worker.env(task), seed, variation, render)
 
 
 def episode_jobs(tasks: list[str], episodes: int, seed: int, render: bool = True) -> list[tuple]:
@@ -170,7 +170,7 @@ def record_demos(
     ray_address: str | None = None,
 ) -> dict[str, dict]:
     """Record ``episodes`` expert episodes per task into HDF5 file ``out`` (appending), in ``workers``
-    local processes or as Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.workers.run_jobs`).
+    local processes or as Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.runner.workers.run_jobs`).
 
     Returns per task: ``attempted``, ``succeeded``, ``success_rate``, ``failures`` (reason -> count),
     ``keypose_mismatches`` (episodes whose detected keypose count differs from the expert's).

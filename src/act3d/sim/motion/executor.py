@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from act3d.geometry import is_unit_quat, quat_angle, quat_normalize, quat_to_matrix
-from act3d.sim.controller import ControlConfig, JointController, TimedPath
-from act3d.sim.planner import MotionPlanner, PlannerConfig, PlanningError
-from act3d.sim.scene import Scene
+from act3d.sim.motion.controller import ControlConfig, JointController, TimedPath
+from act3d.sim.motion.planner import MotionPlanner, PlannerConfig, PlanningError
+from act3d.sim.world.scene import Scene
 from act3d.types import Keypose
 
 
@@ -30,7 +30,8 @@ class ExecutionResult:
     ``goal_in_collision``, ``no_path`` (planner failures) or ``tracking_error``.
     ``planner``: ``line``, ``joint_line``, ``rrt`` or ``none`` (no arm motion). Final errors in
     metres / radians, from the executed goal: the keypose's, or that moved back by ``backoff`` metres
-    along the gripper's approach axis (``PlannerConfig.goal_backoff``)."""
+    along the gripper's approach axis (``PlannerConfig.goal_backoff``). ``scene_changed``: set by
+    :meth:`act3d.sim.env.SimEnv.step` (None from the executor alone)."""
 
     success: bool
     reason: str | None = None
@@ -39,6 +40,7 @@ class ExecutionResult:
     position_error: float = float("nan")
     rotation_error: float = float("nan")
     backoff: float = 0.0
+    scene_changed: bool | None = None
 
 
 def backoff_distances(goal_backoff: float, step: float) -> list[float]:

@@ -11,7 +11,16 @@ import atexit
 import weakref
 from dataclasses import dataclass, replace
 
-import mujoco
+# Mesa's software OpenGL (llvmpipe) and Triton (imported by torch._dynamo, e.g. when transformers loads
+# a text encoder) each carry an LLVM; loading Triton's after an EGL context exists crashes the process.
+# Loading it before MuJoCo, which every act3d renderer goes through here, makes any later import order safe
+# (tests/test_sim_render_order.py).
+try:
+    import triton  # noqa: F401
+except ImportError:
+    pass
+
+import mujoco  # noqa: E402
 import numpy as np
 
 from act3d.geometry import intrinsics_from_fovy, look_at

@@ -4,7 +4,7 @@ Two set-ups (:data:`SETUPS`):
 
 - ``eye-to-hand``: a fixed camera, the board held by the gripper -> ``T_base_camera`` (4, 4);
 - ``eye-in-hand``: the wrist camera, the board fixed on the table -> ``T_ee_camera`` (4, 4), composed with
-  the current end-effector pose by :func:`act3d.robot.sensors.wrist_camera_extrinsics`.
+  the current end-effector pose by :func:`act3d.real_robot.sensors.wrist_camera_extrinsics`.
 
 Per image: ChArUco corners (``cv2.aruco.CharucoDetector``), the board pose (``cv2.solvePnP``); intrinsics are
 given or fitted to the same corners (``cv2.calibrateCamera``, pinhole: the images must be undistorted, as
@@ -29,7 +29,7 @@ import numpy as np
 from act3d import geometry
 from act3d.atomic import write_text
 from act3d.errors import ConfigError, DataError
-from act3d.robot.sensors import transform_from_translation_quat, wrist_camera_extrinsics
+from act3d.real_robot.sensors import transform_from_translation_quat, wrist_camera_extrinsics
 
 #: eye-to-hand: a fixed camera, board on the gripper; eye-in-hand: the wrist camera, board on the table
 SETUPS = ("eye-to-hand", "eye-in-hand")
@@ -380,7 +380,7 @@ def read_calibration(path: str | Path) -> Calibration:
 
 def camera_calibration(path: str | Path, ee_position=None, ee_quat=None) -> tuple[np.ndarray, np.ndarray]:
     """A calibration file -> (K (3, 3), T_base_camera (4, 4)), the ``intrinsics`` and ``extrinsics`` of
-    :func:`act3d.robot.sensors.camera_view`. An eye-in-hand (wrist) camera needs the end-effector pose the
+    :func:`act3d.real_robot.sensors.camera_view`. An eye-in-hand (wrist) camera needs the end-effector pose the
     frame was taken at (position (3,) metres, quat (4,) xyzw)."""
     calib = read_calibration(path)
     return calib.K, calib.extrinsics(ee_position, ee_quat)

@@ -8,7 +8,7 @@ from fixtures_data import make_demo
 
 from act3d.cli import main
 from act3d.data.store import DemoWriter
-from act3d.workflows.benchmark import DEMO_FILE, DEMO_RECORD, prepare_demos
+from act3d.workflows.demos_train_eval import DEMO_FILE, DEMO_RECORD, prepare_demos
 
 TINY = ["data.image_size=[64,64]", "data.val_fraction=0.0", "data.feature_cache=false", "model.backbone=none",
         "model.language=none", "model.embedding_dim=24", "model.num_heads=2", "model.num_ghost_points_train=90",
@@ -97,7 +97,7 @@ def test_tiny_benchmark_end_to_end_then_rerun_reuses_demos(tmp_path, capsys, mon
     def no_recording(*a, **k):
         raise AssertionError("demos recorded again")
 
-    monkeypatch.setattr("act3d.sim.record.record_demos", no_recording)
+    monkeypatch.setattr("act3d.sim.runner.expert_demos.record_demos", no_recording)
     assert run(tmp_path, *args) == 0
     second = capsys.readouterr().out
     assert "reused: {'reach_target': 2}" in second and "(resuming)" in second

@@ -41,17 +41,17 @@ import numpy as np
 from act3d.data.keyposes import KeyposeConfig, detect_keyposes, motion_span
 from act3d.data.schema import CameraFrames, Demo
 from act3d.errors import ConfigError, ObservationError
-from act3d.robot.control_loop import Robot
+from act3d.real_robot.control_loop import Robot
 from act3d.types import CameraObservation, Observation
 
-log = logging.getLogger("act3d.robot.recording")
+log = logging.getLogger("act3d.real_robot.operator_demos")
 
 MODES = ("marked", "continuous")
 
 
 @runtime_checkable
 class JointStateRobot(Protocol):
-    """What recording uses beyond :class:`~act3d.robot.control_loop.Robot`, when the robot offers it.
+    """What recording uses beyond :class:`~act3d.real_robot.control_loop.Robot`, when the robot offers it.
 
     ``joint_state()`` -> (positions (J,) rad, velocities (J,) rad/s or None). Without it the demo stores
     zero joints (J = 0) and ``continuous`` mode is refused (the keypose rule needs joint velocities); velocities
@@ -208,11 +208,11 @@ def record(robot: Robot, config: RecordingConfig, keys: KeySource = terminal_key
     config.check()
     if config.mode == "continuous" and not isinstance(robot, JointStateRobot):
         raise ConfigError("mode: continuous recording needs joint velocities for the keypose rule, and this robot "
-                          "has no joint_state() (act3d.robot.recording.JointStateRobot); use mode 'marked'")
+                          "has no joint_state() (act3d.real_robot.operator_demos.JointStateRobot); use mode 'marked'")
     from act3d.data.store import DemoWriter  # h5py: the model extra
 
     result = RecordingResult()
-    base = {"source": "act3d.robot.recording", "mode": config.mode, **(metadata or {})}
+    base = {"source": "act3d.real_robot.operator_demos", "mode": config.mode, **(metadata or {})}
     if config.mode == "continuous":
         base["rate_hz"] = float(config.rate)
     with DemoWriter(config.out) as writer:

@@ -1,12 +1,13 @@
 """Evaluating a policy in simulation: N episodes per task on evaluation seeds (disjoint from
 training seeds), at most ``max_keyposes`` decisions per episode, success = the task's condition at
 any control step. Planner failures (IK, collision, no path) are counted apart from policy failures,
-and every failed episode gets one category (:mod:`act3d.sim.failures`).
+and every failed episode gets one category (:mod:`act3d.sim.runner.failures`).
 
 Early stop (``stop_on_repeat``): an episode ends (stop reason ``repeated_keypose``) when the policy
 asks again for the keypose it just asked for (position within 1 mm, rotation within 1 degree, same
-gripper and collision flag) and executing that keypose changed nothing (every joint and object
-coordinate of the simulator within 1e-5 of its value before), so the policy would see the same scene.
+gripper and collision flag) and executing that keypose changed nothing (:attr:`ExecutionResult.scene_changed`
+false: every joint and object coordinate of the simulator within 1e-5 of its value before, the same gripper
+command), so the policy would see the same scene.
 
 A keypose that ran no control step (a planner failure, or one asking for where the arm already is) left
 the simulator as it was, so the next observation is the previous one, not rendered again.
@@ -19,22 +20,37 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from act3d.errors import ConfigError
 from act3d.geometry import quat_angle
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig
-from act3d.sim.failures import CATEGORIES, categorise, object_points
+from act3d.sim.runner.failures import CATEGORIES, categorise, object_points
+from act3d.sim.runner.workers import Worker, run_jobs
 from act3d.sim.tasks import get_task
-from act3d.sim.workers import run_jobs, shared, worker_env
 
 PLANNER_FAILURES = ("ik_failed", "goal_in_collision", "no_path")
-#: Early-stop tolerances: metres, radians, and the largest simulator qpos change that counts as none.
+#: Early-stop tolerances: metres, radians.
 REPEAT_POSITION_TOL = 1e-3
 REPEAT_ROTATION_TOL = np.deg2rad(1.0)
-UNCHANGED_QPOS_TOL = 1e-5
+
+
+@dataclass
+class EpisodeSettings:
+    """How every episode of one :func:`evaluate` call runs (sent once to each worker process): the policy (an
+    object with ``predict``, or a factory ``callable(env)``), at most ``max_keyposes`` decisions, rendering
+    (``cameras``), the early stop (``stop_on_repeat``), and GIFs into ``video_dir`` drawn by ``annotate``."""
+
+    policy: Any
+    max_keyposes: int = 25
+    cameras: bool = True
+    stop_on_repeat: bool = True
+    video_dir: str | None = None
+    annotate: Callable | None = None
 
 
 def episode_key(record: dict) -> tuple[str, int, int]:
@@ -52,45 +68,44 @@ def same_keypose(a, b) -> bool:
             and bool(a.gripper_open) == bool(b.gripper_open) and bool(a.ignore_collisions) == bool(b.ignore_collisions))
 
 
-def _policy_for(env):
-    p = shared("policy")
+def _policy_for(worker: Worker, env):
+    """The settings' policy, or the one its factory built for this task in this process."""
+    p = worker.settings.policy
     if hasattr(p, "predict"):
         return p
-    cache = shared("policy_cache")
-    if env.task_name not in cache:
-        cache[env.task_name] = p(env)
-    return cache[env.task_name]
+    policies = worker.cache.setdefault("policies", {})
+    if env.task_name not in policies:
+        policies[env.task_name] = p(env)
+    return policies[env.task_name]
 
 
-def _episode(job: tuple[str, int, int]) -> dict:
+def _episode(job: tuple[str, int, int], worker: Worker) -> dict:
     task, seed, variation = job
-    env = worker_env(task)
-    policy = _policy_for(env)
-    with_cameras = shared("cameras")
+    settings = worker.settings
+    env = worker.env(task)
+    policy = _policy_for(worker, env)
+    with_cameras = settings.cameras
     start = time.perf_counter()
     obs = env.reset(seed, variation, cameras=with_cameras)
-    expert, objects = env.task.expert(env.scene), object_points(task, env.scene)
-    distractors, equivalents = env.task.distractor_experts(env.scene), env.task.equivalent_experts(env.scene)
+    plans, objects = env.expert_plans(), object_points(task, env)  # at reset, for the failure category
     if hasattr(policy, "reset"):
         policy.reset()
     frames, keyposes, results = [], [], []
     seconds = {"policy": 0.0, "execute": 0.0, "observe": time.perf_counter() - start}
     stop, unchanged = "max_keyposes", False
-    for _ in range(shared("max_keyposes")):
+    for _ in range(settings.max_keyposes):
         t0 = time.perf_counter()
         keypose = policy.predict(obs)
         seconds["policy"] += time.perf_counter() - t0
-        if shared("stop_on_repeat") and unchanged and same_keypose(keypose, keyposes[-1]):
+        if settings.stop_on_repeat and unchanged and same_keypose(keypose, keyposes[-1]):
             stop = "repeated_keypose"
             break
-        if shared("video_dir") is not None:
-            view, annotate = obs.cameras["front"], shared("annotate")
+        if settings.video_dir is not None:
+            view, annotate = obs.cameras["front"], settings.annotate
             frames.append(view.rgb if annotate is None else annotate(view, keypose, len(keyposes)))
         t0 = time.perf_counter()
-        before, grip = env.scene.data.qpos.copy(), env.executor.gripper_open
         result = env.step(keypose)
-        unchanged = (grip == env.executor.gripper_open
-                     and float(np.max(np.abs(env.scene.data.qpos - before))) <= UNCHANGED_QPOS_TOL)
+        unchanged = not result.scene_changed
         seconds["execute"] += time.perf_counter() - t0
         keyposes.append(keypose)
         results.append(result)
@@ -107,12 +122,12 @@ def _episode(job: tuple[str, int, int]) -> dict:
         "keyposes": len(keyposes), "planner_failures": sum(r in PLANNER_FAILURES for r in reasons),
         "failure_reasons": reasons, "backed_off": sum(r.backoff > 0 for r in results), "stop": stop,
         "failure": None if env.success else categorise(
-            task, expert, objects, keyposes, [None if r.success else r.reason for r in results], distractors,
-            equivalents),
+            task, plans.expert, objects, keyposes, [None if r.success else r.reason for r in results],
+            plans.distractors, plans.equivalents),
         "seconds": {k: round(v, 3) for k, v in seconds.items()},
     }
-    if shared("video_dir") is not None and frames:
-        record["video"] = _write_gif(frames + [env.render()["front"].rgb], Path(shared("video_dir")), record)
+    if settings.video_dir is not None and frames:
+        record["video"] = _write_gif(frames + [env.render()["front"].rgb], Path(settings.video_dir), record)
     return record
 
 
@@ -141,7 +156,7 @@ def evaluate(
     front camera, a frame per keypose; ``annotate(view, keypose, step) -> (H, W, 3) uint8`` draws the keypose
     about to be executed on each frame (e.g. :func:`act3d.viz.project.keypose_video_frame`; None: the plain
     image; a module-level function, as it is sent to worker processes). ``workers`` local processes run
-    the episodes, or Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.workers.run_jobs`).
+    the episodes, or Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.runner.workers.run_jobs`).
     ``completed``: episode records of an earlier, interrupted evaluation of the same policy and settings;
     an episode whose (task, seed, variation) is among them is not run again, its record is used as it is.
     ``on_record(record)`` is called in this process as each episode run here finishes (e.g. to save it).
@@ -154,7 +169,7 @@ def evaluate(
     A failed episode counts as a planner failure when any of its keyposes failed in the planner.
     An episode record has ``backed_off`` (keyposes executed moved back by ``PlannerConfig.goal_backoff``),
     ``stop`` (``success``, ``max_keyposes`` or ``repeated_keypose``), ``failure``
-    (:func:`act3d.sim.failures.categorise`'s result, None on success) and ``seconds`` (wall time of the
+    (:func:`act3d.sim.runner.failures.categorise`'s result, None on success) and ``seconds`` (wall time of the
     policy, of executing keyposes, and of reset + observations).
     """
     if not (hasattr(policy, "predict") or isinstance(policy, Callable)):
@@ -170,11 +185,8 @@ def evaluate(
     done = {episode_key(r): r for r in completed}
     todo = [j for j in jobs if j not in done]
     if todo:
-        for record in run_jobs(
-            todo, _episode, config or EnvConfig(), workers, "evaluating", policy=policy, policy_cache={},
-            max_keyposes=max_keyposes, video_dir=video_dir, cameras=cameras, stop_on_repeat=stop_on_repeat,
-            annotate=annotate, ray_address=ray_address,
-        ):
+        settings = EpisodeSettings(policy, max_keyposes, cameras, stop_on_repeat, video_dir, annotate)
+        for record in run_jobs(todo, _episode, config or EnvConfig(), workers, "evaluating", ray_address, settings):
             done[episode_key(record)] = record
             if on_record is not None:
                 on_record(record)

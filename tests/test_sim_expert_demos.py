@@ -10,7 +10,7 @@ pytest.importorskip("h5py")
 from act3d.data.file_check import validate_file  # noqa: E402
 from act3d.data.store import DemoReader  # noqa: E402
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig  # noqa: E402
-from act3d.sim.record import record_demos  # noqa: E402
+from act3d.sim.runner.expert_demos import record_demos  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from act3d.data.file_check import validate_file
 from act3d.data.keyposes import detect_keyposes
 from act3d.data.store import DemoReader
 from act3d.errors import ConfigError
-from act3d.robot.recording import RecordingConfig, record
+from act3d.real_robot.operator_demos import RecordingConfig, record
 from act3d.types import CameraObservation, Observation
 
 TASK = "pick_and_lift"
@@ -26,9 +26,9 @@ INSTRUCTION = "pick up the red block and lift it"
 
 @pytest.fixture(scope="module")
 def robot():
-    from act3d.sim.cameras import DEFAULT_CAMERAS
     from act3d.sim.env import EnvConfig, SimEnv
-    from act3d.sim.robot import SimRobot
+    from act3d.sim.sim_robot import SimRobot
+    from act3d.sim.world.cameras import DEFAULT_CAMERAS
 
     cameras = tuple(c for c in DEFAULT_CAMERAS if c.name in ("front", "wrist"))  # a fixed one and the wrist's
     r = SimRobot(SimEnv(TASK, EnvConfig(image_size=32, cameras=cameras)), seed=0)
@@ -258,6 +258,6 @@ def test_the_record_command_reports_bad_arguments_in_one_line(tmp_path, capsys, 
 
 
 def test_the_recording_module_imports_without_torch_h5py_or_mujoco():
-    code = "import sys, act3d.robot.recording; print(sorted({'torch', 'h5py', 'mujoco'} & set(sys.modules)))"
+    code = "import sys, act3d.real_robot.operator_demos; print(sorted({'torch', 'h5py', 'mujoco'} & set(sys.modules)))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

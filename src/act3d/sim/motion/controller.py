@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from act3d.sim.scene import FINGER_CLOSED, FINGER_OPEN, Scene
+from act3d.sim.world.scene import FINGER_CLOSED, FINGER_OPEN, Scene
 
 
 @dataclass

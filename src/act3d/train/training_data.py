@@ -93,11 +93,9 @@ def _held_out(global_demo: int, fraction: float) -> bool:
 
 
 def prepare_data(config: TrainConfig) -> TrainData:
-    """Check the data against ``config`` (raising :class:`ConfigError` naming the field: also a
-    ``data.task_weights`` task with no demo), resolve the workspace bounds into ``config.model`` (and
-    cameras, image size and the simulator demos' render
-    quality into ``model.extra``), build the datasets and the deterministic train / validation split.
-    Mutates ``config``."""
+    """Check the data against ``config`` (raising :class:`ConfigError` naming the field), resolve the workspace
+    bounds into ``config.model`` (and cameras, image size and the simulator demos' render quality into
+    ``model.extra``), build the datasets and the deterministic train / validation split. Mutates ``config``."""
     config.validate()
     d, m = config.data, config.model
     if not d.paths:
@@ -120,10 +118,6 @@ def prepare_data(config: TrainConfig) -> TrainData:
         scale = tuple(d.scale_range) if d.scale_range is not None else None
         augment = AugmentConfig(scale_range=scale, max_yaw=d.max_yaw, yaw_center=center)
     train = KeyposeDataset(readers, d.cameras, augment, d.keyposes_per_item, config.seed, d.in_memory)
-    tasks = {ep.task for ep in train.episodes}
-    if set(d.task_weights) - tasks:
-        raise ConfigError(f"data.task_weights: no demo of {sorted(set(d.task_weights) - tasks)} in data.paths "
-                          f"(the data has {sorted(tasks)})")
     offsets = np.cumsum([0] + [len(r) for r in train.readers])
     train_indices, val_indices, val = list(range(len(train))), [], None
     if d.val_fraction > 0:

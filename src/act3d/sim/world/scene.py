@@ -14,8 +14,13 @@ import mujoco
 import numpy as np
 
 from act3d.geometry import quat_wxyz_to_xyzw
-from act3d.sim.cameras import DEFAULT_CAMERAS, CameraSpec, camera_xml
-from act3d.sim.render_quality import DEFAULT_RENDER_QUALITY, apply_to_model, decimate_visual_meshes, render_quality
+from act3d.sim.world.cameras import DEFAULT_CAMERAS, CameraSpec, camera_xml
+from act3d.sim.world.render_quality import (
+    DEFAULT_RENDER_QUALITY,
+    apply_to_model,
+    decimate_visual_meshes,
+    render_quality,
+)
 
 ARM_JOINTS = tuple(f"robot0_joint{i}" for i in range(1, 8))
 ARM_ACTUATORS = tuple(f"robot0_torq_j{i}" for i in range(1, 8))
@@ -72,7 +77,7 @@ def build_model(
     """Compile the scene with ``objects_xml``: ``<body>`` elements (world coordinates) go into the
     worldbody, anything else (e.g. a ``<contact>`` block of exclusions) at the top level. Cameras
     follow ``cameras``; ``max_render_size`` sizes the offscreen framebuffer (pixels); ``quality``
-    names a :mod:`act3d.sim.render_quality` preset (it changes only what is drawn, never the physics)."""
+    names a :mod:`act3d.sim.world.render_quality` preset (it changes only what is drawn, never the physics)."""
     preset = render_quality(quality)
     root = ET.fromstring(_robosuite_world_xml())
     if preset.mesh_face_fraction is not None:
@@ -217,6 +222,18 @@ class Scene:
         if i < 0:
             raise ValueError(f"body {name!r} not in the scene")
         return i
+
+    def subtree_geoms(self, body: str) -> list[int]:
+        """Ids of the geoms of ``body`` and of every body below it."""
+        m, root = self.model, self.body_id(body)
+        geoms = []
+        for g in range(m.ngeom):
+            b = int(m.geom_bodyid[g])
+            while b not in (root, 0):
+                b = int(m.body_parentid[b])
+            if b == root:
+                geoms.append(g)
+        return geoms
 
     def body_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) and orientation (4,) xyzw of body ``name``."""

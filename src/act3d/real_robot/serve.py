@@ -1,4 +1,5 @@
-"""``act3d serve CHECKPOINT``: an Act3D policy behind a WebSocket, msgpack messages (schema in :mod:`act3d.robot.wire`).
+"""``act3d serve CHECKPOINT``: an Act3D policy behind a WebSocket, msgpack messages (schema in
+:mod:`act3d.real_robot.wire`).
 
 One model per process; each connection is served by its own thread, which decodes and validates its
 requests, fits the views to the model's resolution, runs the workspace check and encodes the instruction
@@ -32,13 +33,13 @@ from websockets.sync.server import Server, ServerConnection, serve
 
 from act3d.errors import ConfigError, FieldError
 from act3d.policy import Act3DPolicy
-from act3d.robot import wire
-from act3d.robot.sensors import WorkspaceCheck, check_workspace
-from act3d.robot.wire import DEFAULT_HOST, DEFAULT_MAX_SIZE, DEFAULT_PORT
+from act3d.real_robot import wire
+from act3d.real_robot.sensors import WorkspaceCheck, check_workspace
+from act3d.real_robot.wire import DEFAULT_HOST, DEFAULT_MAX_SIZE, DEFAULT_PORT
 from act3d.types import Keypose, Observation
 from act3d.views import fit_view
 
-log = logging.getLogger("act3d.robot.serve")
+log = logging.getLogger("act3d.real_robot.serve")
 
 DEFAULT_MAX_BATCH = 16  # requests per predict_batch; 1 = no batching (one inference at a time)
 DEFAULT_BATCH_WINDOW_S = 0.005  # how long a batch waits for more requests after its first one

@@ -146,23 +146,10 @@ def rules_for(task: str) -> TaskRules:
     return RULES[task]
 
 
-def subtree_geoms(scene, body: str) -> list[int]:
-    """Ids of the geoms of ``body`` and of every body below it."""
-    m, root = scene.model, scene.body_id(body)
-    geoms = []
-    for g in range(m.ngeom):
-        b = int(m.geom_bodyid[g])
-        while b not in (root, 0):
-            b = int(m.body_parentid[b])
-        if b == root:
-            geoms.append(g)
-    return geoms
-
-
-def object_points(task: str, scene) -> dict[str, np.ndarray]:
-    """Object name -> (n, 3) world positions (metres) of the centres of its subtree's geoms, now."""
-    return {name: scene.data.geom_xpos[subtree_geoms(scene, name)].reshape(-1, 3).copy()
-            for name in rules_for(task).objects}
+def object_points(task: str, env) -> dict[str, np.ndarray]:
+    """Object name -> (n, 3) world positions (metres) of the centres of its geoms, now, for the objects of
+    interest of ``task`` in ``env`` (a :class:`act3d.sim.env.SimEnv`)."""
+    return env.object_centres(rules_for(task).objects)
 
 
 def nearest_object(objects: dict[str, np.ndarray], position: np.ndarray) -> str | None:

@@ -1,4 +1,4 @@
-"""Motion planning for the Panda: inverse kinematics on the grip site (:mod:`act3d.sim.ik`, mink's QP),
+"""Motion planning for the Panda: inverse kinematics on the grip site (:mod:`act3d.sim.motion.ik`, mink's QP),
 a straight-line path first, otherwise OMPL's RRTConnect in 7-D joint space, both checked for
 collisions with MuJoCo on a scratch ``MjData``.
 
@@ -17,8 +17,8 @@ import numpy as np
 
 from act3d.errors import Act3DError, ConfigError
 from act3d.geometry import quat_angle
-from act3d.sim.ik import SiteIK
-from act3d.sim.scene import ARM_JOINTS, FINGER_JOINTS, GRIP_SITE, HOME_QPOS, Scene, joint_ids, robot_model
+from act3d.sim.motion.ik import SiteIK
+from act3d.sim.world.scene import ARM_JOINTS, FINGER_JOINTS, GRIP_SITE, HOME_QPOS, Scene, joint_ids, robot_model
 
 
 class PlanningError(Act3DError):
@@ -34,7 +34,7 @@ class PlannerConfig:
     """Tolerances (metres / radians), budgets and resolutions.
 
     ``goal_backoff`` (metres, 0 = off) is an executor option, off by default everywhere: when the gripper
-    collides at a keypose's goal (``goal_in_collision``), :class:`~act3d.sim.executor.KeyposeExecutor`
+    collides at a keypose's goal (``goal_in_collision``), :class:`~act3d.sim.motion.executor.KeyposeExecutor`
     retries the goal moved back along the gripper's approach axis (its z axis, away from the fingertips)
     in steps of ``goal_backoff_step`` up to ``goal_backoff``, and executes the first that plans. It is meant
     for a policy's predictions a few millimetres inside an object (demos are recorded with it off)."""

@@ -23,8 +23,8 @@ from pathlib import Path
 from act3d.atomic import write_text
 from act3d.data.schema import SIM_RENDER_QUALITY_BEFORE_PRESETS
 from act3d.errors import ConfigError
-from act3d.sim.render_quality import DEFAULT_RENDER_QUALITY
-from act3d.sim.render_quality import render_quality as check_render_quality
+from act3d.sim.world.render_quality import DEFAULT_RENDER_QUALITY
+from act3d.sim.world.render_quality import render_quality as check_render_quality
 
 DEMO_FILE, DEMO_RECORD = "demos.hdf5", "demos.json"
 
@@ -65,7 +65,7 @@ def prepare_demos(
     cluster at ``ray_address``) or reuse them (see the module docstring).
     Returns ``{"path", "reused", "counts": {task: demos}, "record": recording stats or None}``."""
     from act3d.sim.env import EnvConfig
-    from act3d.sim.record import record_demos
+    from act3d.sim.runner.expert_demos import record_demos
     from act3d.sim.tasks import get_task
 
     path, record_path = folder / DEMO_FILE, folder / DEMO_RECORD
@@ -116,16 +116,16 @@ def benchmark(
 ) -> dict:
     """Demos -> training -> evaluation -> report (see the module docstring). Returns what
     ``benchmark.json`` holds: ``settings``, ``seconds`` per phase, ``demos``, ``checkpoint``, ``summary``.
-    ``ray_address``: record and evaluate the episodes as Ray tasks there (:func:`act3d.sim.workers.run_jobs`)
+    ``ray_address``: record and evaluate the episodes as Ray tasks there (:func:`act3d.sim.runner.workers.run_jobs`)
     instead of in ``workers`` local processes; training is unchanged. ``render_quality``: the demos' renderer
-    preset (:mod:`act3d.sim.render_quality`); the evaluation renders with the checkpoint's, which is the same.
+    preset (:mod:`act3d.sim.world.render_quality`); the evaluation renders with the checkpoint's, which is the same.
     ``goal_backoff``: the evaluation's executor option (metres, 0 = off; :func:`evaluate_checkpoint`); the
     experts record the demos without it."""
-    from act3d.sim.planner import PlannerConfig
+    from act3d.sim.motion.planner import PlannerConfig
     from act3d.train.checkpoint import latest_checkpoint
     from act3d.train.config import load_train_config
     from act3d.train.local_processes import train_in_processes
-    from act3d.train.loop import keep_decided_steps
+    from act3d.train.resume import keep_decided_steps
     from act3d.workflows.evaluation import evaluate_checkpoint
 
     for name, value in (("--demos", demos), ("--episodes", episodes), ("--runs", runs), ("--workers", workers),
@@ -145,7 +145,7 @@ def benchmark(
         raise ConfigError(f"--set data.image_size: the simulator renders square images, "
                          f"got {train_config.data.image_size}")
     if ray_address is not None:  # a wrong address fails now, not after hours of training
-        from act3d.sim.workers import connect_ray
+        from act3d.sim.runner.workers import connect_ray
 
         connect_ray(ray_address)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,8 +1,8 @@
 """Drive a robot keypose by keypose: observe, ask the policy, (optionally) confirm, move, set the gripper.
 
 Any robot works that implements :class:`Robot`; the policy is anything with ``predict(Observation) ->
-Keypose``: a :class:`act3d.robot.client.PolicyClient` talking to ``act3d serve``, or an in-process
-:class:`act3d.policy.Act3DPolicy`. The simulator's adapter is :class:`act3d.sim.robot.SimRobot`.
+Keypose``: a :class:`act3d.real_robot.client.PolicyClient` talking to ``act3d serve``, or an in-process
+:class:`act3d.policy.Act3DPolicy`. The simulator's adapter is :class:`act3d.sim.sim_robot.SimRobot`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 from act3d.errors import ConfigError
 from act3d.types import Keypose, Observation
 
-log = logging.getLogger("act3d.robot.control_loop")
+log = logging.getLogger("act3d.real_robot.control_loop")
 
 
 class Robot(Protocol):

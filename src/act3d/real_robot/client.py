@@ -16,12 +16,12 @@ from websockets.frames import CloseCode
 from websockets.sync.client import ClientConnection, connect
 
 from act3d.errors import Act3DError, ConfigError
-from act3d.robot import wire
+from act3d.real_robot import wire
 from act3d.types import Keypose, Observation
 
 
 class ServerError(Act3DError, RuntimeError):
-    """The server refused a request. ``code``: one of :data:`act3d.robot.wire.ERROR_CODES`, ``unauthorized`` or
+    """The server refused a request. ``code``: one of :data:`act3d.real_robot.wire.ERROR_CODES`, ``unauthorized`` or
     ``too_large``; ``field``: the offending request field (or None); ``message``: the server's words."""
 
     def __init__(self, code: str, field: str | None, message: str):
@@ -96,7 +96,7 @@ class PolicyClient:
         return keypose
 
     def predict_raw(self, request: dict[str, Any]) -> dict:
-        """Send a hand-built ``predict`` request (see :mod:`act3d.robot.wire`) and return the raw response."""
+        """Send a hand-built ``predict`` request (see :mod:`act3d.real_robot.wire`) and return the raw response."""
         return self._call({**request, "type": "predict"})
 
     def close(self) -> None:
