@@ -1,6 +1,7 @@
 # Two commands for a fresh machine:
 #   make quickstart   install everything, then run the main job
-#   make test         install everything, then lint and run the test suite
+#   make test         install everything, then lint, build the docs (strict) and run the test suite
+#   make docs         serve the documentation site locally (mkdocs serve)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 # Mesa EGL: headless MuJoCo rendering; chromium: the visualisation page's browser test
@@ -8,7 +9,7 @@ APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 chromium
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: install system-deps test lint quickstart bench clean
+.PHONY: install system-deps test lint docs docs-check quickstart bench clean
 
 # The environment takes about 7.5 GB (torch 2.14.1 is a CUDA build): say so before pip runs out of space.
 $(VENV)/.installed: pyproject.toml
@@ -17,7 +18,7 @@ $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
-	$(PY) -m pip install -q -e '.[model,sim,dev,ray,calibrate]'
+	$(PY) -m pip install -q -e '.[model,sim,dev,ray,calibrate,docs]'
 	touch $@
 
 install: system-deps $(VENV)/.installed
@@ -32,7 +33,14 @@ system-deps:
 lint: install
 	$(PY) -m ruff check src tests benchmarks
 
-test: lint
+# The documentation site (mkdocs.yml, docs/): --strict fails on a broken link, anchor or API reference.
+docs-check: install
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir build/site
+
+docs: install
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs serve
+
+test: lint docs-check
 	$(PY) -m pytest -q --durations=25
 
 quickstart: install
@@ -42,4 +50,4 @@ bench: install
 	$(PY) benchmarks/bench_model.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache build/site
