@@ -3,6 +3,7 @@
 site_name: act3d
 site_description: Act3D (CoRL 2023), 3D feature field transformers for language-conditioned 6-DoF keypose manipulation
 docs_dir: docs
+site_dir: build/site   # git-ignored
 strict: true
 exclude_docs: |
   *.py
