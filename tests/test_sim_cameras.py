@@ -7,7 +7,15 @@ pytest.importorskip("mujoco")
 pytest.importorskip("robosuite")
 
 from act3d.geometry import is_rigid_transform, lift_depth, project_points  # noqa: E402
-from act3d.sim.world.cameras import CAMERA_NAMES, DEFAULT_CAMERAS, CameraRenderer, perturb_cameras, set_camera_pose  # noqa: E402
+from act3d.sim.world.cameras import (  # noqa: E402
+    CAMERA_NAMES,
+    DEFAULT_CAMERAS,
+    SWING_AXIS_XY,
+    CameraRenderer,
+    perturb_cameras,
+    set_camera_pose,
+    swing_cameras,
+)
 from act3d.sim.world.scene import TABLE_TOP_Z, Scene, build_model  # noqa: E402
 
 HALF = 0.03
@@ -94,3 +102,90 @@ def test_perturbed_cameras_move_and_keep_calibration_consistent(scene):
     assert valid[row, u] and np.linalg.norm(xyz[row, u] - top) < 0.01
     for s in DEFAULT_CAMERAS:
         set_camera_pose(scene.model, s)
+
+
+def _turn_about_axis(point) -> float:
+    """Angle (degrees) of ``point``'s horizontal offset from the swing axis."""
+    dx, dy = np.asarray(point[:2]) - np.asarray(SWING_AXIS_XY)
+    return float(np.degrees(np.arctan2(dy, dx)))
+
+
+@pytest.mark.parametrize("degrees,lift", [(30.0, 0.05), (45.0, 0.0), (10.0, -0.02)])
+def test_swung_cameras_turn_about_the_workspace_axis_and_keep_looking_at_it(degrees, lift):
+    specs = swing_cameras(DEFAULT_CAMERAS, np.random.default_rng(3), degrees, lift)
+    assert specs[3] == DEFAULT_CAMERAS[3]  # the wrist camera is mounted on the hand: unchanged
+    for old, new in zip(DEFAULT_CAMERAS[:3], specs[:3], strict=True):
+        turned = (_turn_about_axis(new.eye) - _turn_about_axis(old.eye) + 180) % 360 - 180
+        assert np.isclose(abs(turned), degrees, atol=1e-6), (old.name, turned)
+        radius = lambda p: np.linalg.norm(np.asarray(p[:2]) - SWING_AXIS_XY)  # noqa: E731
+        assert np.isclose(radius(new.eye), radius(old.eye)) and np.isclose(new.eye[2], old.eye[2] + lift)
+        assert np.isclose(new.target[2], old.target[2])  # the look-at point stays at table height
+        # the optical axis still passes within 6 cm of the axis point at the target's height
+        eye, target = np.array(new.eye), np.array(new.target)
+        ray = (target - eye) / np.linalg.norm(target - eye)
+        centre = np.array([*SWING_AXIS_XY, target[2]])
+        assert np.linalg.norm(np.cross(centre - eye, ray)) < 0.06
+    signs = {np.sign((_turn_about_axis(n.eye) - _turn_about_axis(o.eye) + 180) % 360 - 180)
+             for seed in range(12) for o, n in zip(DEFAULT_CAMERAS[:3], swing_cameras(
+                 DEFAULT_CAMERAS, np.random.default_rng(seed), degrees, lift)[:3], strict=True)}
+    assert signs == {-1.0, 1.0}  # both directions occur
+    assert swing_cameras(DEFAULT_CAMERAS, np.random.default_rng(3), degrees, lift) == specs  # seeded
+
+
+class _Draws:
+    """A stand-in for a numpy Generator whose ``random()`` returns ``value`` (< 0.5: +degrees, else -degrees)."""
+
+    def __init__(self, value: float):
+        self.value = value
+
+    def random(self) -> float:
+        return self.value
+
+
+@pytest.mark.parametrize("draw", [0.2, 0.8])
+def test_a_swung_camera_still_lifts_the_block_where_it_is(scene, draw):
+    """Depth from the swung front camera (either way) lifts to the same world points: the 3D scene does not move
+    with the camera."""
+    specs = swing_cameras(DEFAULT_CAMERAS, _Draws(draw), 40.0, 0.05)
+    for s in specs:
+        set_camera_pose(scene.model, s)
+    scene.forward()
+    r = CameraRenderer(scene.model, ["front"], 96, 96)
+    v = r.render(scene.data)["front"]
+    r.close()
+    for s in DEFAULT_CAMERAS:
+        set_camera_pose(scene.model, s)
+    scene.forward()
+    assert np.allclose(v.extrinsics[:3, 3], specs[0].eye, atol=1e-6)
+    top = np.array([0.55, 0.05, TABLE_TOP_Z + 2 * HALF])
+    uv, z = project_points(top[None], v.intrinsics, v.extrinsics)
+    u, row = int(round(uv[0, 0])), int(round(uv[0, 1]))
+    xyz, valid = lift_depth(v.depth, v.intrinsics, v.extrinsics)
+    assert z[0] > 0 and valid[row, u] and np.linalg.norm(xyz[row, u] - top) < 0.01
+    red = (v.rgb[..., 0] > 150) & (v.rgb[..., 1] < 80) & valid
+    inside = np.all(np.abs(xyz[red] - [0.55, 0.05, TABLE_TOP_Z + HALF]) < HALF + 0.01, axis=1)
+    assert red.sum() > 5 and inside.mean() > 0.95
+
+
+def test_camera_swing_moves_the_cameras_of_the_same_episode():
+    """--camera-swing: the objects are placed exactly as without it (the signs have their own random stream);
+    only the fixed cameras move; a bad value is refused naming the field."""
+    from act3d.errors import ConfigError
+    from act3d.sim.env import EnvConfig, SimEnv
+
+    plain, swung = SimEnv("push_button", EnvConfig(image_size=32)), SimEnv("push_button", EnvConfig(
+        image_size=32, camera_swing=30.0, camera_lift=0.05))
+    try:
+        a, b = plain.reset(1_000_007, 0), swung.reset(1_000_007, 0)
+        assert np.array_equal(plain.scene.data.qpos, swung.scene.data.qpos)
+        assert a.instruction == b.instruction
+        for name in ("front", "left_shoulder", "right_shoulder"):
+            moved = b.cameras[name].extrinsics[:3, 3] - a.cameras[name].extrinsics[:3, 3]
+            assert np.linalg.norm(moved[:2]) > 0.1 and np.isclose(moved[2], 0.05, atol=1e-6), name
+        assert np.allclose(a.cameras["wrist"].extrinsics, b.cameras["wrist"].extrinsics)
+    finally:
+        plain.close()
+        swung.close()
+    for field, value in (("camera_swing", -5.0), ("camera_swing", float("nan")), ("camera_lift", 3.0)):
+        with pytest.raises(ConfigError, match=field):
+            EnvConfig(**{field: value})

@@ -17,7 +17,7 @@ def _run(args) -> int:
         workers=args.workers, num_ghost_points=args.ghost_points, camera_noise=args.camera_noise, videos=args.videos,
         image_size=args.image_size, max_keyposes=args.max_keyposes, stop_on_repeat=not args.no_early_stop,
         device=args.device, ray_address=args.ray, goal_backoff=args.goal_backoff, resume=args.resume,
-        refine_passes=args.refine_passes,
+        refine_passes=args.refine_passes, camera_swing=args.camera_swing, camera_lift=args.camera_lift,
     )
     print(markdown_table(report["summary"]))
     print(failure_table(report["summary"]))
@@ -42,7 +42,13 @@ def register(subparsers) -> None:
     p.add_argument("--refine-passes", type=int, default=None, metavar="N",
                    help="inference refinement passes: the fine stages run again N times, anchored at the previous "
                         "final position (default: the checkpoint config's refine_passes)")
-    p.add_argument("--camera-noise", type=float, default=0.0, help="random camera displacement std, metres")
+    p.add_argument("--camera-noise", type=float, default=0.0,
+                   help="random camera displacement std, metres (it also changes the episodes' object placement)")
+    p.add_argument("--camera-swing", type=float, default=0.0, metavar="DEG",
+                   help="new viewpoints, same episodes: turn each fixed camera about the vertical axis through the "
+                        "workspace centre by +DEG or -DEG (sign drawn per camera and episode), still looking at it")
+    p.add_argument("--camera-lift", type=float, default=0.0, metavar="METRES",
+                   help="with --camera-swing (or alone): raise each fixed camera by this much")
     p.add_argument("--image-size", type=int, default=None, help="render size (default: the checkpoint's)")
     p.add_argument("--max-keyposes", type=int, default=25, help="keypose predictions per episode at most")
     p.add_argument("--no-early-stop", action="store_true",

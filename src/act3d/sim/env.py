@@ -18,13 +18,22 @@ from act3d.sim.motion.controller import ControlConfig
 from act3d.sim.motion.executor import ExecutionResult, KeyposeExecutor
 from act3d.sim.motion.planner import PlannerConfig
 from act3d.sim.tasks import get_task
-from act3d.sim.world.cameras import DEFAULT_CAMERAS, CameraRenderer, CameraSpec, perturb_cameras, set_camera_pose
+from act3d.sim.world.cameras import (
+    DEFAULT_CAMERAS,
+    CameraRenderer,
+    CameraSpec,
+    perturb_cameras,
+    set_camera_pose,
+    swing_cameras,
+)
 from act3d.sim.world.render_quality import DEFAULT_RENDER_QUALITY
 from act3d.sim.world.scene import Scene, build_model
 from act3d.types import Keypose, Observation
 
 #: Evaluation seeds start here, so they never meet training seeds (0 .. EVAL_SEED_OFFSET - 1).
 EVAL_SEED_OFFSET = 1_000_000
+#: the random stream of the camera swing's signs: np.random.default_rng([seed, CAMERA_SWING_STREAM])
+CAMERA_SWING_STREAM = 1
 #: the largest change of any simulator joint or object coordinate (qpos) that counts as no change
 UNCHANGED_QPOS_TOL = 1e-5
 
@@ -43,15 +52,30 @@ class ExpertPlans:
 class EnvConfig:
     """image_size: square render resolution in pixels (128 on CPU, 256 as in the paper).
     camera_noise: std (metres) of a random per-episode offset of the fixed cameras' positions
-    (0 = calibrated default viewpoints); their look-at targets move by half of it.
+    (0 = calibrated default viewpoints); their look-at targets move by half of it. It draws from the episode's
+    own random stream, so the objects are placed differently than without it.
+    camera_swing (degrees) and camera_lift (metres): new viewpoints for the same episodes: each fixed camera
+    turned about the vertical axis through the workspace centre by +/- camera_swing (signs drawn per camera
+    and episode from a stream of their own, so the objects are placed exactly as without the move) and raised
+    by camera_lift, still looking at the workspace (:func:`act3d.sim.world.cameras.swing_cameras`).
     render_quality: a :mod:`act3d.sim.world.render_quality` preset (``full`` or ``fast``)."""
 
     image_size: int = 128
     render_quality: str = DEFAULT_RENDER_QUALITY
     cameras: tuple[CameraSpec, ...] = DEFAULT_CAMERAS
     camera_noise: float = 0.0
+    camera_swing: float = 0.0
+    camera_lift: float = 0.0
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.camera_noise) and self.camera_noise >= 0):
+            raise ConfigError(f"camera_noise={self.camera_noise}: must be >= 0 metres")
+        if not (np.isfinite(self.camera_swing) and 0 <= self.camera_swing <= 180):
+            raise ConfigError(f"camera_swing={self.camera_swing}: must be 0 to 180 degrees")
+        if not (np.isfinite(self.camera_lift) and abs(self.camera_lift) <= 1.0):
+            raise ConfigError(f"camera_lift={self.camera_lift}: must be finite and at most 1 metre either way")
 
 
 class SimEnv:
@@ -97,6 +121,9 @@ class SimEnv:
             specs = perturb_cameras(self.config.cameras, rng, self.config.camera_noise, self.config.camera_noise / 2)
         else:
             specs = self.config.cameras
+        if self.config.camera_swing or self.config.camera_lift:
+            swing_rng = np.random.default_rng([seed, CAMERA_SWING_STREAM])
+            specs = swing_cameras(specs, swing_rng, self.config.camera_swing, self.config.camera_lift)
         for spec in specs:
             set_camera_pose(self.scene.model, spec)
         self.scene.reset_robot()

@@ -217,21 +217,30 @@ def bar_chart(summary: dict, path: Path) -> None:
     img.save(path)
 
 
+def _camera_text(noise: float, swing: float, lift: float) -> str:
+    """How the fixed cameras stood, in words, for the report."""
+    moves = ([f"swung +/-{swing:g} degrees about the workspace centre"] if swing else []) + (
+        [f"raised {lift:g} m"] if lift else []) + ([f"displaced with std {noise:g} m"] if noise else [])
+    return ", ".join(moves) if moves else "the default viewpoints"
+
+
 def evaluate_checkpoint(
     checkpoint: str | os.PathLike, tasks: list[str], out_dir: str | os.PathLike, episodes: int = 25, runs: int = 1,
     seed: int = 0, workers: int = 1, num_ghost_points: int | None = None, camera_noise: float = 0.0,
     videos: bool = False, image_size: int | None = None, max_keyposes: int = 25, stop_on_repeat: bool = True,
     device: str = "cpu", ray_address: str | None = None, goal_backoff: float = 0.0, resume: bool = False,
-    replace_other: bool = False, refine_passes: int | None = None,
+    replace_other: bool = False, refine_passes: int | None = None, camera_swing: float = 0.0, camera_lift: float = 0.0,
 ) -> dict:
     """Evaluate a checkpoint; write results.json, report.md, success.png into ``out_dir``; return the results.
     Prints each run's time and the estimated time left (from the seconds per episode so far). ``device``,
-    ``ray_address`` and ``goal_backoff`` (metres): see the module docstring. ``refine_passes``: the model's
-    inference refinement passes (None: the checkpoint config's ``refine_passes``). Every finished episode is saved
-    to ``out_dir/episodes.jsonl`` as it ends (:mod:`act3d.workflows.episode_log`); ``resume=True`` reuses
-    the episodes saved there by an interrupted evaluation of the same checkpoint and settings instead of
-    starting a new log; a log of another checkpoint or settings is refused, naming the fields, or with
-    ``replace_other=True`` replaced by a new one."""
+    ``ray_address`` and ``goal_backoff`` (metres): see the module docstring. ``camera_swing`` (degrees) and
+    ``camera_lift`` (metres): the same episodes seen from moved fixed cameras (:class:`act3d.sim.env.EnvConfig`).
+    ``refine_passes``: the model's inference refinement passes (None: the checkpoint config's ``refine_passes``).
+    Every finished episode is saved to ``out_dir/episodes.jsonl`` as it ends (:mod:`act3d.workflows.episode_log`);
+    ``resume=True`` reuses the episodes saved there by an interrupted evaluation of the same checkpoint and settings
+    instead of starting a new log; a log of another checkpoint or settings is refused, naming the fields, or with
+    ``replace_other=True`` replaced by a new one.
+    """
     from act3d.model import Act3DConfig
     from act3d.sim.env import EnvConfig
     from act3d.sim.motion.planner import PlannerConfig
@@ -247,13 +256,15 @@ def evaluate_checkpoint(
     model_config = Act3DConfig.load(path / "config.json")
     size = image_size or int(model_config.extra.get("image_size", [128])[0])
     quality = checkpoint_render_quality(model_config.extra)
-    config = EnvConfig(image_size=size, camera_noise=camera_noise, render_quality=quality, planner=planner)
+    config = EnvConfig(image_size=size, camera_noise=camera_noise, camera_swing=camera_swing, camera_lift=camera_lift,
+                       render_quality=quality, planner=planner)
     ghost_points = model_config.checked_num_ghost_points(num_ghost_points, name="--ghost-points")
     passes = model_config.checked_refine_passes(refine_passes)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     identity = {"model_sha256": pretrained_sha256(path), "seed": seed, "num_ghost_points": ghost_points,
                 "refine_passes": passes, "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
+                **({"camera_swing": camera_swing, "camera_lift": camera_lift} if camera_swing or camera_lift else {}),
                 "max_keyposes": max_keyposes, "stop_on_repeat": stop_on_repeat, "goal_backoff": goal_backoff,
                 "device": device, "act3d_version": act3d.__version__}
     results, start, ran = [], time.time(), 0
@@ -281,8 +292,8 @@ def evaluate_checkpoint(
               "ray": ray_address, "device": device,
               "num_ghost_points": ghost_points, "refine_passes": passes, "episode_log": str(log.path),
               "reused_episodes": sum(res["reused_episodes"] for res in results),
-              "camera_noise": camera_noise, "image_size": size, "render_quality": quality,
-              "max_keyposes": max_keyposes, "goal_backoff": goal_backoff,
+              "camera_noise": camera_noise, "camera_swing": camera_swing, "camera_lift": camera_lift,
+              "image_size": size, "render_quality": quality, "max_keyposes": max_keyposes, "goal_backoff": goal_backoff,
               "stop_on_repeat": stop_on_repeat, "seconds": round(time.time() - start, 1),
               "summary": summary, "results": results}
     write_text(out / "results.json", json.dumps(report, indent=2, default=str))
@@ -290,7 +301,8 @@ def evaluate_checkpoint(
     backed_off = sum(s["backed_off_keyposes"] for s in summary["tasks"].values())
     backoff = (f"{1000 * goal_backoff:g} mm ({backed_off} keyposes moved back)" if goal_backoff > 0 else "off")
     write_text(out / "report.md", f"# Evaluation of `{path}`\n\n" + markdown_table(summary)
-               + f"\nRender quality: {quality}. Early stop on repeated keyposes: {early}. Goal backoff: {backoff}. "
+               + f"\nRender quality: {quality}. Cameras: {_camera_text(camera_noise, camera_swing, camera_lift)}. "
+               f"Early stop on repeated keyposes: {early}. Goal backoff: {backoff}. "
                f"Refinement passes: {passes}; wall time {report['seconds']:.0f} s"
                + (f" ({report['reused_episodes']} episodes reused from `{EPISODE_LOG}`)"
                   if report["reused_episodes"] else "")

@@ -86,6 +86,33 @@ def perturb_cameras(
     return tuple(out)
 
 
+#: x, y (metres) of the vertical axis that :func:`swing_cameras` turns the fixed cameras about: the workspace
+#: centre (the default fixed cameras look at points within 5 cm of it)
+SWING_AXIS_XY = (0.5, 0.0)
+
+
+def swing_cameras(
+    specs: tuple[CameraSpec, ...], rng: np.random.Generator, degrees: float, lift: float = 0.0,
+    axis_xy: tuple[float, float] = SWING_AXIS_XY,
+) -> tuple[CameraSpec, ...]:
+    """Copies of ``specs`` with every fixed camera turned about the vertical axis through ``axis_xy`` by
+    ``+degrees`` or ``-degrees`` (the sign drawn from ``rng``, one per camera, in order) and its eye raised by
+    ``lift`` metres. Eye and look-at target turn together, so each camera keeps looking at the workspace.
+    Cameras mounted on a body (the wrist camera) are left as they are."""
+    out = []
+    centre = np.array([axis_xy[0], axis_xy[1], 0.0])
+    for s in specs:
+        if s.parent is not None:
+            out.append(s)
+            continue
+        a = np.deg2rad(degrees) * (1.0 if rng.random() < 0.5 else -1.0)
+        turn = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        eye = turn @ (np.array(s.eye) - centre) + centre + np.array([0.0, 0.0, lift])
+        target = turn @ (np.array(s.target) - centre) + centre
+        out.append(replace(s, eye=tuple(eye.tolist()), target=tuple(target.tolist())))
+    return tuple(out)
+
+
 def set_camera_pose(model: mujoco.MjModel, spec: CameraSpec) -> None:
     """Move camera ``spec.name`` in a compiled model to ``spec``'s pose (relative to its parent)."""
     cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, spec.name)
