@@ -84,7 +84,8 @@ class Act3DPolicy:
         self._last_backbone = None
 
     def inputs(self, observations: Sequence[Observation]) -> Act3DInputs:
-        """Batch observations into model inputs (cameras resized to the model's resolution)."""
+        """Batch observations into model inputs (cameras resized to the model's resolution), checked once here
+        (:meth:`Act3DInputs.validate`: the model does not check them again)."""
         rgb, xyz, valid, pos, quat, grip = [], [], [], [], [], []
         for obs in observations:
             missing = [c for c in self.cameras if c not in obs.cameras]
@@ -110,7 +111,7 @@ class Act3DPolicy:
         B, n = len(observations), len(self.cameras)
         H, W = self.image_size
         tokens, mask = self.model.encode_instructions([obs.instruction for obs in observations])
-        return Act3DInputs(
+        inputs = Act3DInputs(
             rgb=torch.stack(rgb).view(B, n, 3, H, W),
             xyz=torch.stack(xyz).view(B, n, 3, H, W),
             valid=torch.stack(valid).view(B, n, H, W),
@@ -119,7 +120,9 @@ class Act3DPolicy:
             gripper_open=torch.tensor(grip, dtype=torch.float32),
             instruction_tokens=tokens,
             instruction_mask=mask,
-        ).to(self.device)
+        )
+        inputs.validate(self.model.needs_language)  # the boundary: e.g. no camera with a valid depth pixel
+        return inputs.to(self.device)
 
     @torch.no_grad()
     def predict_batch(self, observations: Sequence[Observation], with_stages: bool = False,
