@@ -76,6 +76,7 @@ nav:
       - Expert demonstrations: results/demos.md
       - Speed: results/speed.md
       - Serving: results/serving.md
+      - The core restructure: results/refactor-check.md
   - API reference:
       - reference/index.md
       - act3d.model: reference/model.md
