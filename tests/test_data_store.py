@@ -69,6 +69,8 @@ def test_round_trip_lazy_access_and_key_table(tmp_path):
         assert {k.path for k in KEYS if k.kind == "attr"} == set(g.attrs)
     table = key_table_markdown()
     assert all(f"`{k.path}`" in table for k in KEYS)
+    docs = Path(__file__).resolve().parents[1] / "docs" / "data.md"
+    assert table in docs.read_text(), "docs/data.md: the demo key table differs from key_table_markdown()"
 
 
 def test_append_to_existing_file_keeps_earlier_demos(tmp_path):

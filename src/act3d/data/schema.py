@@ -6,7 +6,8 @@ A :class:`Demo` holds T control steps of proprioception and F stored image frame
 depth float32 metres with 0 / non-finite = invalid.
 
 On disk (see :mod:`act3d.data.store`) one HDF5 file holds ``data/demo_<i>`` groups; :data:`KEYS` is
-the table of every key in a demo group, and :func:`key_table_markdown` renders it for the README.
+the table of every key in a demo group, and :func:`key_table_markdown` renders it for the documentation
+(docs/data.md holds it; tests/test_data_store.py checks that).
 """
 
 from __future__ import annotations
@@ -99,7 +100,7 @@ def key_spec(path: str) -> Key:
 
 
 def key_table_markdown() -> str:
-    """Markdown table of every key in a ``data/demo_<i>`` group (for the README)."""
+    """Markdown table of every key in a ``data/demo_<i>`` group (as docs/data.md shows it)."""
     rows = ["| key | kind | shape | dtype | unit | meaning |", "|---|---|---|---|---|---|"]
     for k in KEYS:
         shape = "(" + ", ".join(k.shape) + ("," if len(k.shape) == 1 else "") + ")" if k.shape else "-"

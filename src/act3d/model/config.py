@@ -45,7 +45,8 @@ class Act3DConfig(typed_config.TypedConfig):
     position_encoding: str = "relative"  # "absolute": the paper's ablation (positions added as features)
     rope_base: float = 10000.0
     # positions are multiplied by this before the rotary encoding. 1 = raw metres (public code); 50 learns
-    # far faster (tests/test_model_learning.py, README): the fastest wavelength becomes 12.6 cm, not 6.3 m
+    # far faster (tests/test_model_learning.py, docs/results/ablations.md): the fastest wavelength becomes
+    # 12.6 cm, not 6.3 m
     position_scale: float = 50.0
     # --- coarse-to-fine ghost points ---
     num_stages: int = 3

@@ -1,6 +1,6 @@
 """Named task suites, accepted wherever a command takes ``--tasks``.
 
-- ``act3d8``: this project's 8 tasks (the README's "Whole benchmark" numbers belong to it).
+- ``act3d8``: this project's 8 tasks (the "Whole benchmark" results of docs/results/ belong to it).
 - ``peract18``: the 18 RLBench tasks PerAct chose for multi-task evaluation (Shridhar et al., CoRL 2022;
   the Act3D paper's multi-task table uses the same 18), rebuilt on this project's MuJoCo scene under
   RLBench's names. A suite whose tasks are not all built yet is refused, naming the missing ones.

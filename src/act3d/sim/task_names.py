@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from act3d.errors import ConfigError
 
-#: what a ``--tasks`` default names: this project's 8 tasks, the suite every README number before the
+#: what a ``--tasks`` default names: this project's 8 tasks, the suite every whole-benchmark result before the
 #: peract18 tasks belongs to
 DEFAULT_TASKS = "act3d8"
 TASKS_HELP = ("comma-separated task or suite names (suites: act3d8, peract18; see `act3d sim list`), or 'all' "

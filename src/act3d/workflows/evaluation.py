@@ -16,7 +16,7 @@ for a Ray cluster whose head node has no GPU). Episodes run in local processes o
 ``goal_backoff`` (metres, 0 = off, the default) is the executor option ``PlannerConfig.goal_backoff``: a
 predicted keypose where the gripper collides is retried moved back along the gripper's approach axis, up to
 that distance. The report states the setting and how many keyposes it moved; the demos are recorded with it
-off, and the scripted experts pass with it on (README, "Goal backoff").
+off, and the scripted experts pass with it on (docs/results/ablations.md, "Goal backoff").
 """
 
 from __future__ import annotations

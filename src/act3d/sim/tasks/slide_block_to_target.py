@@ -5,10 +5,10 @@ Expert version 3 first moves above the named target, keeping the home orientatio
 behind the block, where it turns to the push yaw. Version 1 went straight to the point above the one behind
 the block: that point lies on the far side of the block from the named square, 13 cm above the table, so a
 policy had to ground the colour and the push direction in one prediction; it missed it in most held-out demos
-and pushed toward the other target in 27 of 44 failed episodes (README "Whole benchmark with keypose focus").
+and pushed toward the other target in 27 of 44 failed episodes (docs/results/whole-benchmark.md, "keypose focus").
 From above the target, the point behind lies on the line from the gripper through the block. Version 2 did
 the same but already turned to the push yaw above the target; the policy got that yaw wrong in 17 episodes
-(README "Whole benchmark with target-first experts"), so version 3 leaves the first keypose nothing to get
+(docs/results/whole-benchmark.md, "target-first experts"), so version 3 leaves the first keypose nothing to get
 wrong but its position."""
 
 from __future__ import annotations

@@ -35,7 +35,8 @@ class StackBlocksOnBlock(Task):
         "put blocks on the {color} block until the stack is {n} high",
     )
     variations = tuple(f"stack of {n}" for n in COUNTS)
-    expert_version = 2  # versions 3, 4, 5 and 6 were tried in whole-benchmark runs, reverted (README); next: 7
+    # versions 3, 4, 5 and 6 were tried in whole-benchmark runs and reverted (docs/results/whole-benchmark.md)
+    expert_version = 2  # next: 7
 
     @classmethod
     def variation_args(cls, variation: int) -> dict:
