@@ -85,23 +85,36 @@ def test_wrist_camera_rides_on_the_hand(scene):
     scene.reset_robot()
 
 
-def test_perturbed_cameras_move_and_keep_calibration_consistent(scene):
-    specs = perturb_cameras(DEFAULT_CAMERAS, np.random.default_rng(0), 0.05, 0.03)
-    assert specs[3] == DEFAULT_CAMERAS[3]  # the wrist camera is rigidly mounted
+def _front_view(scene, specs):
+    """The front camera's view with the cameras at ``specs`` (the default poses restored after)."""
     for s in specs:
         set_camera_pose(scene.model, s)
     scene.forward()
     r = CameraRenderer(scene.model, ["front"], 96, 96)
     v = r.render(scene.data)["front"]
     r.close()
-    assert np.allclose(v.extrinsics[:3, 3], specs[0].eye, atol=1e-6)
-    top = np.array([0.55, 0.05, TABLE_TOP_Z + 2 * HALF])
-    uv, _ = project_points(top[None], v.intrinsics, v.extrinsics)
-    xyz, valid = lift_depth(v.depth, v.intrinsics, v.extrinsics)
-    u, row = int(round(uv[0, 0])), int(round(uv[0, 1]))
-    assert valid[row, u] and np.linalg.norm(xyz[row, u] - top) < 0.01
     for s in DEFAULT_CAMERAS:
         set_camera_pose(scene.model, s)
+    scene.forward()
+    return v
+
+
+def _lifts_the_block_top(v) -> bool:
+    """The pixel at the projection of the block's top-face centre lifts back to that point (1 cm)."""
+    top = np.array([0.55, 0.05, TABLE_TOP_Z + 2 * HALF])
+    uv, z = project_points(top[None], v.intrinsics, v.extrinsics)
+    u, row = int(round(uv[0, 0])), int(round(uv[0, 1]))
+    xyz, valid = lift_depth(v.depth, v.intrinsics, v.extrinsics)
+    return bool(z[0] > 0 and 0 <= u < 96 and 0 <= row < 96 and valid[row, u]
+                and np.linalg.norm(xyz[row, u] - top) < 0.01)
+
+
+def test_perturbed_cameras_move_and_keep_calibration_consistent(scene):
+    specs = perturb_cameras(DEFAULT_CAMERAS, np.random.default_rng(0), 0.05, 0.03)
+    assert specs[3] == DEFAULT_CAMERAS[3]  # the wrist camera is rigidly mounted
+    v = _front_view(scene, specs)
+    assert np.allclose(v.extrinsics[:3, 3], specs[0].eye, atol=1e-6)
+    assert _lifts_the_block_top(v)
 
 
 def _turn_about_axis(point) -> float:
@@ -147,21 +160,10 @@ def test_a_swung_camera_still_lifts_the_block_where_it_is(scene, draw):
     """Depth from the swung front camera (either way) lifts to the same world points: the 3D scene does not move
     with the camera."""
     specs = swing_cameras(DEFAULT_CAMERAS, _Draws(draw), 40.0, 0.05)
-    for s in specs:
-        set_camera_pose(scene.model, s)
-    scene.forward()
-    r = CameraRenderer(scene.model, ["front"], 96, 96)
-    v = r.render(scene.data)["front"]
-    r.close()
-    for s in DEFAULT_CAMERAS:
-        set_camera_pose(scene.model, s)
-    scene.forward()
+    v = _front_view(scene, specs)
     assert np.allclose(v.extrinsics[:3, 3], specs[0].eye, atol=1e-6)
-    top = np.array([0.55, 0.05, TABLE_TOP_Z + 2 * HALF])
-    uv, z = project_points(top[None], v.intrinsics, v.extrinsics)
-    u, row = int(round(uv[0, 0])), int(round(uv[0, 1]))
+    assert _lifts_the_block_top(v)
     xyz, valid = lift_depth(v.depth, v.intrinsics, v.extrinsics)
-    assert z[0] > 0 and valid[row, u] and np.linalg.norm(xyz[row, u] - top) < 0.01
     red = (v.rgb[..., 0] > 150) & (v.rgb[..., 1] < 80) & valid
     inside = np.all(np.abs(xyz[red] - [0.55, 0.05, TABLE_TOP_Z + HALF]) < HALF + 0.01, axis=1)
     assert red.sum() > 5 and inside.mean() > 0.95
