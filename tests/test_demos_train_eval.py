@@ -31,6 +31,8 @@ def run(tmp_path, *args):
     (["--set", "optim.nope=1"], "optim.nope"),
     (["--set", "data.image_size=[64,96]"], "data.image_size"),
     (["--goal-backoff", "-0.01"], "goal_backoff"),
+    (["--camera-swing", "-5"], "camera_swing"),
+    (["--camera-swing", "30", "--camera-lift", "2"], "camera_lift"),
 ])
 def test_bad_arguments_are_named_before_any_work(tmp_path, capsys, args, named):
     assert run(tmp_path, "--tasks", "reach_target", *args) == 2
@@ -98,9 +100,15 @@ def test_tiny_benchmark_end_to_end_then_rerun_reuses_demos(tmp_path, capsys, mon
         raise AssertionError("demos recorded again")
 
     monkeypatch.setattr("act3d.sim.runner.expert_demos.record_demos", no_recording)
-    assert run(tmp_path, *args) == 0
+    # the rerun also evaluates the same episode with the cameras moved, and reports both
+    assert run(tmp_path, *args, "--camera-swing", "30", "--camera-lift", "0.05") == 0
     second = capsys.readouterr().out
     assert "reused: {'reach_target': 2}" in second and "(resuming)" in second
-    assert json.loads((out / "benchmark.json").read_text())["demos"]["reused"]
+    saved = json.loads((out / "benchmark.json").read_text())
+    assert saved["demos"]["reused"] and saved["summary_cameras_moved"]["tasks"]["reach_target"]
+    assert "eval_moved" in saved["seconds"] and saved["settings"]["camera_swing"] == 30.0
+    assert "## Success with the cameras moved (+/-30 degrees, raised 0.05 m" in (out / "report.md").read_text()
+    moved_report = (out / "eval_moved" / "report.md").read_text()
+    assert "swung +/-30 degrees about the workspace centre, raised 0.05 m" in moved_report
     # the finished evaluation's episode is reused from eval/episodes.jsonl, not run again
     assert json.loads((out / "eval" / "results.json").read_text())["reused_episodes"] == 1

@@ -19,7 +19,8 @@ def _run(args) -> int:
     command = "act3d " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["benchmark"] else None
     result = benchmark(args.out, tasks, args.demos, args.config, args.set, args.episodes, args.runs, args.workers,
                        args.seed, args.max_keyposes, command=command, procs=args.procs, ray_address=args.ray,
-                       render_quality=args.render_quality, goal_backoff=args.goal_backoff)
+                       render_quality=args.render_quality, goal_backoff=args.goal_backoff,
+                       camera_swing=args.camera_swing, camera_lift=args.camera_lift)
     print((Path(args.out) / "report.md").read_text())
     print(f"total {format_duration(result['seconds']['total'])}; report: {Path(args.out) / 'report.md'}")
     return 0
@@ -45,4 +46,9 @@ def register(subparsers) -> None:
                    help="renderer preset of the demos and the evaluation (act3d sim demos --render-quality; "
                         "default full)")
     p.add_argument("--goal-backoff", type=float, default=0.0, metavar="METRES", help=GOAL_BACKOFF_HELP)
+    p.add_argument("--camera-swing", type=float, default=0.0, metavar="DEG",
+                   help="also evaluate the same episodes with each fixed camera swung +/-DEG about the workspace "
+                        "centre (act3d eval --camera-swing) and report both")
+    p.add_argument("--camera-lift", type=float, default=0.0, metavar="METRES",
+                   help="with --camera-swing: also raise each fixed camera by this much")
     p.set_defaults(func=_run)

@@ -112,7 +112,8 @@ def benchmark(
     out: str | Path, tasks: list[str], demos: int = 100, config: str = "cpu-quickstart",
     overrides: list[str] | None = None, episodes: int = 25, runs: int = 3, workers: int = 2, seed: int = 0,
     max_keyposes: int = 25, command: str | None = None, procs: int = 1, ray_address: str | None = None,
-    render_quality: str = DEFAULT_RENDER_QUALITY, goal_backoff: float = 0.0,
+    render_quality: str = DEFAULT_RENDER_QUALITY, goal_backoff: float = 0.0, camera_swing: float = 0.0,
+    camera_lift: float = 0.0,
 ) -> dict:
     """Demos -> training -> evaluation -> report (see the module docstring). Returns what
     ``benchmark.json`` holds: ``settings``, ``seconds`` per phase, ``demos``, ``checkpoint``, ``summary``.
@@ -120,7 +121,9 @@ def benchmark(
     instead of in ``workers`` local processes; training is unchanged. ``render_quality``: the demos' renderer
     preset (:mod:`act3d.sim.world.render_quality`); the evaluation renders with the checkpoint's, which is the same.
     ``goal_backoff``: the evaluation's executor option (metres, 0 = off; :func:`evaluate_checkpoint`); the
-    experts record the demos without it."""
+    experts record the demos without it. ``camera_swing`` (degrees) / ``camera_lift`` (metres), when not 0: the
+    final checkpoint is also evaluated on the same episodes with the fixed cameras moved
+    (:class:`act3d.sim.env.EnvConfig`) into ``eval_moved/``; the report shows both, and their ratio."""
     from act3d.sim.motion.planner import PlannerConfig
     from act3d.train.checkpoint import latest_checkpoint
     from act3d.train.config import load_train_config
@@ -134,6 +137,9 @@ def benchmark(
     _check("--seed", seed, 0)
     check_render_quality(render_quality, "--render-quality")
     PlannerConfig(goal_backoff=goal_backoff)  # refuses a negative goal_backoff before any work
+    from act3d.sim.env import EnvConfig
+
+    EnvConfig(camera_swing=camera_swing, camera_lift=camera_lift)  # refuses bad camera moves, naming them
     if not tasks:
         raise ConfigError("--tasks: no task given")
     out = Path(out)
@@ -152,6 +158,7 @@ def benchmark(
     settings = {"command": command, "tasks": tasks, "demos": demos, "config": config, "overrides": overrides,
                 "episodes": episodes, "runs": runs, "workers": workers, "seed": seed, "max_keyposes": max_keyposes,
                 "procs": procs, "ray": ray_address, "render_quality": render_quality, "goal_backoff": goal_backoff,
+                "camera_swing": camera_swing, "camera_lift": camera_lift,
                 "optim.steps": train_config.optim.steps, "image_size": train_config.data.image_size[0]}
     seconds: dict[str, float] = {}
     begin = time.time()
@@ -175,11 +182,21 @@ def benchmark(
                                  workers=workers, max_keyposes=max_keyposes, ray_address=ray_address,
                                  goal_backoff=goal_backoff, resume=True, replace_other=True)
     seconds["eval"] = _done(3, start)
+    moved = None
+    if camera_swing or camera_lift:
+        start = _phase(3, f"evaluating {result.checkpoint} again, the same episodes with the fixed cameras swung "
+                          f"+/-{camera_swing:g} degrees and raised {camera_lift:g} m")
+        moved = evaluate_checkpoint(result.checkpoint, tasks, out / "eval_moved", episodes=episodes, runs=runs,
+                                    seed=seed, workers=workers, max_keyposes=max_keyposes, ray_address=ray_address,
+                                    goal_backoff=goal_backoff, resume=True, replace_other=True,
+                                    camera_swing=camera_swing, camera_lift=camera_lift)["summary"]
+        seconds["eval_moved"] = _done(3, start)
 
     start = _phase(4, f"report -> {out / 'report.md'}")
     seconds["total"] = round(time.time() - begin, 1)
     summary = {"settings": settings, "seconds": seconds, "demos": demo_info, "checkpoint": str(result.checkpoint),
-               "train_step": result.step, "stop_on_repeat": report["stop_on_repeat"], "summary": report["summary"]}
+               "train_step": result.step, "stop_on_repeat": report["stop_on_repeat"], "summary": report["summary"],
+               "summary_cameras_moved": moved}
     write_text(out / "benchmark.json", json.dumps(summary, indent=2, default=str) + "\n")
     write_text(out / "report.md", markdown_report(summary))
     _done(4, start)
@@ -213,9 +230,17 @@ def markdown_report(result: dict) -> str:
         f"{runner} |", "",
         "| phase | wall time |", "|---|---|",
         f"| demos | {format_duration(t['demos'])} |", f"| training | {format_duration(t['train'])} |",
-        f"| evaluation | {format_duration(t['eval'])} |", f"| **total** | **{format_duration(t['total'])}** |", "",
+        f"| evaluation | {format_duration(t['eval'])} |",
+        *([f"| evaluation, cameras moved | {format_duration(t['eval_moved'])} |"] if "eval_moved" in t else []),
+        f"| **total** | **{format_duration(t['total'])}** |", "",
         "## Success", "", markdown_table(result["summary"]),
         "## Failure categories (failed episodes, all runs)", "", failure_table(result["summary"]),
         category_definitions(),
     ]
+    moved = result.get("summary_cameras_moved")
+    if moved is not None:
+        ratio = moved["mean_success"] / max(result["summary"]["mean_success"], 1e-9)
+        lines += ["", f"## Success with the cameras moved (+/-{s['camera_swing']:g} degrees, raised "
+                      f"{s['camera_lift']:g} m; the same episodes)", "", markdown_table(moved),
+                  f"Moved / unmoved mean success: {ratio:.0%}.", ""]
     return "\n".join(lines) + "\n"
