@@ -11,9 +11,9 @@ pytest.importorskip("robosuite")
 
 from act3d.geometry import quat_to_matrix  # noqa: E402
 from act3d.sim.env import SimEnv  # noqa: E402
+from act3d.sim.suites import SUITES  # noqa: E402
 from act3d.sim.tasks import TASKS  # noqa: E402
 from act3d.sim.tasks.base import z_quat  # noqa: E402
-from act3d.sim.suites import SUITES  # noqa: E402
 
 BUILT = [t for t in SUITES["peract18"] if t in TASKS]
 NEW = [t for t in BUILT if t not in SUITES["act3d8"]]
@@ -195,8 +195,8 @@ def test_place_wine_success_needs_the_bottle_resting_in_the_named_slot():
 
 def test_suites_name_known_tasks_and_incomplete_suites_are_refused():
     from act3d.errors import ConfigError
-    from act3d.sim.task_names import parse_tasks
     from act3d.sim.suites import missing_tasks
+    from act3d.sim.task_names import parse_tasks
 
     assert parse_tasks("act3d8") == sorted(SUITES["act3d8"])
     assert parse_tasks("push_buttons,act3d8,push_buttons")[0] == "push_buttons"

@@ -28,8 +28,8 @@ def _env_config(args):
 
 
 def _list(args) -> int:
-    from act3d.sim.tasks import TASKS
     from act3d.sim.suites import PERACT18_VARIATIONS, SUITES, missing_tasks
+    from act3d.sim.tasks import TASKS
 
     if args.suite is not None and args.suite not in SUITES:
         raise ConfigError(f"--suite: unknown suite {args.suite!r}; suites: {', '.join(SUITES)}")

@@ -16,8 +16,8 @@ def parse_tasks(spec: str, field: str = "--tasks") -> list[str]:
     """``"all"`` -> every registered task, sorted; ``"act3d8"`` -> that suite's tasks; ``"a,b"`` ->
     ["a", "b"] (suites and names may be mixed; repeats are dropped, the first order kept). An unknown
     name, or a suite with tasks not yet built, raises :class:`~act3d.errors.ConfigError` naming ``field``."""
-    from act3d.sim.tasks import TASKS, get_task
     from act3d.sim.suites import SUITES, missing_tasks
+    from act3d.sim.tasks import TASKS, get_task
 
     items = [t.strip() for t in spec.split(",") if t.strip()]
     if not items:
