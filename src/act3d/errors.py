@@ -42,5 +42,15 @@ class OutOfWorkspaceError(FieldError):
     """The scene or the end effector lies outside the workspace box the model was trained on."""
 
 
+class ActionError(Act3DError, ValueError):
+    """An action given to a simulated environment (:mod:`act3d.sim.gym_env`) is invalid. ``field`` names the
+    action's entry (``position``, ``quat``, ``gripper_open``, ``ignore_collisions``); the message starts with
+    ``action['<field>']``."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"action[{field!r}]: {message}")
+        self.field = field
+
+
 class VizError(Act3DError, ValueError):
     """Malformed input to a visualisation function; the message names the field."""

@@ -7,6 +7,7 @@ experts, demo recording and evaluation.
 - :mod:`act3d.sim.tasks`      the 25 tasks, one file each (suites: :mod:`act3d.sim.suites`; the ``--tasks``
   names: :mod:`act3d.sim.task_names`)
 - :mod:`act3d.sim.env`        ``SimEnv``: one task's episode, the one door to the simulator
+- :mod:`act3d.sim.gym_env`    the tasks as Gymnasium environments ``act3d/<task>-v0`` (registered on import)
 - :mod:`act3d.sim.runner`     the benchmark runner: workers, expert demos, evaluation, failure categories
 - :mod:`act3d.sim.sim_robot`  the simulator as a real-robot ``Robot`` (server, client and control loop tests)
 
