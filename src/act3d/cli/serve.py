@@ -44,12 +44,13 @@ def _serve(args) -> int:
         policy, ee_margin=args.ee_margin, min_inside_fraction=args.min_inside_fraction)
     token = os.environ.get(TOKEN_ENV) or None
     server = PolicyServer(policy, args.host, args.port, token=token, max_size=int(args.max_message_mb * 2**20),
-                          workspace=workspace, fit=args.fit).start()
+                          workspace=workspace, fit=args.fit, protocol=args.protocol).start()
     if token is None and args.host not in ("127.0.0.1", "localhost", "::1"):
         log.warning("listening on %s without a token: anyone who can reach it can drive the robot (set %s)",
                     args.host, TOKEN_ENV)
+    protocol = "" if args.protocol == "native" else f", protocol {args.protocol}"
     print(f"act3d serve: listening on {server.url} (cameras {policy.cameras}, image size {policy.image_size}, "
-          f"token {'required' if token else 'off'})", flush=True)
+          f"token {'required' if token else 'off'}{protocol})", flush=True)
     serving = threading.Thread(target=server.serve_forever, name="act3d-serve-accept")
     serving.start()
     try:
@@ -64,7 +65,8 @@ def _serve(args) -> int:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "serve", help="serve a checkpoint's policy over WebSocket (msgpack) to a robot",
-        epilog=f"Authentication: set {TOKEN_ENV} to a shared secret; clients send it as a bearer token.")
+        epilog=f"Authentication: set {TOKEN_ENV} to a shared secret; clients send it as a bearer token "
+               "('Authorization: Api-Key <token>' with --protocol openpi).")
     p.add_argument("checkpoint", help="pretrained_model folder, checkpoints/<step> folder, or training output folder")
     p.add_argument("--host", default=DEFAULT_HOST, help="interface to listen on (0.0.0.0 = every interface)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port (0 = any free port, printed)")
@@ -80,4 +82,8 @@ def register(subparsers) -> None:
     p.add_argument("--min-inside-fraction", type=float, default=WorkspaceCheck.min_inside_fraction,
                    help="least fraction of valid depth points that must lie inside the workspace box")
     p.add_argument("--no-workspace-check", action="store_true", help="skip both workspace checks")
+    p.add_argument("--protocol", choices=("native", "openpi"), default="native",
+                   help="native: act3d's requests (act3d.real_robot.client); openpi: openpi's policy-server protocol "
+                        "(metadata on connect, bare observation maps, 'actions' replies), for openpi's "
+                        "WebsocketClientPolicy")
     p.set_defaults(func=_run)

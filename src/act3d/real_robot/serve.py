@@ -15,6 +15,16 @@ A malformed request gets an error response naming the field and the connection s
 over ``max_size`` bytes closes that connection with code 1009 ("message too big"); a missing, wrong or
 repeated token is refused at the handshake with HTTP 401. The server listens on 127.0.0.1 unless given
 another host. SIGINT / SIGTERM close every connection and exit with 0.
+
+``protocol="openpi"`` (``act3d serve --protocol openpi``) frames the same requests the way openpi's policy
+server does, so that openpi's ``WebsocketClientPolicy`` can use the policy as it is: on connect the server first
+sends one metadata map (:meth:`PolicyServer.openpi_metadata`); then each binary frame is a bare observation map
+(:func:`act3d.real_robot.wire.decode_openpi_request`) answered by the action map in openpi's array layout
+(:func:`act3d.real_robot.wire.openpi_response`, with ``server_timing``). The token travels as
+``Authorization: Api-Key <token>``; a refused request is answered by a text frame ``"<code>: <message>"``
+(the error codes and messages of the native protocol), then the connection is closed (code 1008, or 1011 for
+an internal error); ``GET /healthz`` answers 200 without a token. Decoding, limits, batching and errors are
+the native protocol's: one request-handling core (:meth:`PolicyServer._reply`), two framings.
 """
 
 from __future__ import annotations
@@ -29,8 +39,10 @@ from http import HTTPStatus
 from typing import Any
 
 from websockets.exceptions import ConnectionClosed
+from websockets.frames import CloseCode
 from websockets.sync.server import Server, ServerConnection, serve
 
+import act3d
 from act3d.errors import ConfigError, FieldError
 from act3d.policy import Act3DPolicy
 from act3d.real_robot import wire
@@ -43,6 +55,9 @@ log = logging.getLogger("act3d.real_robot.serve")
 
 DEFAULT_MAX_BATCH = 16  # requests per predict_batch; 1 = no batching (one inference at a time)
 DEFAULT_BATCH_WINDOW_S = 0.005  # how long a batch waits for more requests after its first one
+PROTOCOLS = ("native", "openpi")
+#: the authorization scheme each protocol's clients send the token with
+AUTH_SCHEMES = {"native": "Bearer", "openpi": "Api-Key"}
 
 
 def model_workspace(policy: Act3DPolicy, **limits) -> WorkspaceCheck:
@@ -71,17 +86,22 @@ class _Job:
 class PolicyServer:
     """Serve ``policy`` on ws://host:port (``port=0`` picks a free port; see :attr:`port` after :meth:`start`).
 
-    token: shared secret clients send as ``Authorization: Bearer <token>`` (None = no authentication).
+    token: shared secret clients send as ``Authorization: Bearer <token>`` (``Api-Key <token>`` under
+    ``protocol="openpi"``; None = no authentication).
     max_size: largest accepted message in bytes. workspace: scene checks (None = none).
     fit: how cameras of another aspect ratio reach the model's resolution (:func:`act3d.views.fit_view`).
     max_batch: most requests per inference (1 = no batching). batch_window_s: how long a batch waits for
-    more requests after its first one (seconds).
+    more requests after its first one (seconds). protocol: ``native`` (the module's) or ``openpi`` (openpi's
+    framing of the same requests, module docstring).
     """
 
     def __init__(self, policy: Act3DPolicy, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  token: str | None = None, max_size: int = DEFAULT_MAX_SIZE,
                  workspace: WorkspaceCheck | None = None, fit: str = "crop",
-                 max_batch: int = DEFAULT_MAX_BATCH, batch_window_s: float = DEFAULT_BATCH_WINDOW_S):
+                 max_batch: int = DEFAULT_MAX_BATCH, batch_window_s: float = DEFAULT_BATCH_WINDOW_S,
+                 protocol: str = "native"):
+        if protocol not in PROTOCOLS:
+            raise ConfigError(f"protocol: expected one of {list(PROTOCOLS)}, got {protocol!r}")
         if fit not in ("crop", "resize"):
             raise ConfigError(f"fit: expected 'crop' or 'resize', got {fit!r}")
         if max_size <= 0:
@@ -99,6 +119,7 @@ class PolicyServer:
         self.workspace = workspace
         self.fit = fit
         self.max_batch, self.batch_window_s = max_batch, batch_window_s
+        self.protocol = protocol
         self._server: Server | None = None
         self._cond = threading.Condition()  # guards the fields below
         self._pending: deque[_Job] = deque()
@@ -153,18 +174,21 @@ class PolicyServer:
     # -- protocol ---------------------------------------------------------------------------------
 
     def _authenticate(self, connection: ServerConnection, request):
+        if self.protocol == "openpi" and request.path == "/healthz":
+            return connection.respond(HTTPStatus.OK, "OK\n")
         if self.token is None:
             return None
+        scheme = AUTH_SCHEMES[self.protocol] + " "
         headers = request.headers.get_all("Authorization")
         header = headers[0] if len(headers) == 1 else ""
-        given = header[len("Bearer "):] if header.startswith("Bearer ") else ""
+        given = header[len(scheme):] if header.startswith(scheme) else ""
         if hmac.compare_digest(given.encode(), self.token.encode()):
             return None
         problem = (f"{len(headers)} Authorization headers" if len(headers) > 1 else "wrong" if given
                    else "missing")
         log.warning("refused %s: %s token", connection.remote_address, problem)
         return connection.respond(HTTPStatus.UNAUTHORIZED,
-                                  f"token: {problem} (send one 'Authorization: Bearer <token>')\n")
+                                  f"token: {problem} (send one 'Authorization: {scheme}<token>')\n")
 
     def _handle(self, connection: ServerConnection) -> None:
         peer = connection.remote_address
@@ -172,11 +196,14 @@ class PolicyServer:
         with self._cond:
             self._clients += 1
         try:
-            for message in connection:
-                received = time.perf_counter()
-                request = self._unpack(message)
-                message = None  # the raw bytes are not needed any more: one copy of the arrays from here on
-                connection.send(self._respond(request, received))
+            if self.protocol == "openpi":
+                self._openpi_session(connection)
+            else:
+                for message in connection:
+                    received = time.perf_counter()
+                    request = self._unpack(message)
+                    message = None  # the raw bytes are not needed any more: one copy of the arrays from here on
+                    connection.send(self._respond(request, received))
         except ConnectionClosed as closed:
             log.info("client %s: connection closed (%s)", peer, closed)
         else:
@@ -185,6 +212,45 @@ class PolicyServer:
             with self._cond:
                 self._clients -= 1
                 self._cond.notify_all()  # a batch waiting for this client need not wait any more
+
+    def _openpi_session(self, connection: ServerConnection) -> None:
+        """One openpi client: the metadata, then an action map per observation map, until the client leaves or
+        a request is refused (a text frame with the error, then a close)."""
+        connection.send(wire.pack_openpi(self.openpi_metadata()))
+        previous_ms = None
+        for message in connection:
+            received = time.perf_counter()
+            request = self._unpack(message)
+            message = None  # the raw bytes are not needed any more: one copy of the arrays from here on
+            response = self._reply(request, received, wire.decode_openpi_request)
+            if not response["ok"]:
+                error = response["error"]
+                connection.send(f"{error['code']}: {error['message']}")  # openpi clients raise on a text frame
+                internal = error["code"] == "internal"
+                connection.close(CloseCode.INTERNAL_ERROR if internal else CloseCode.POLICY_VIOLATION,
+                                 f"{error['code']}: the error is in the previous frame")
+                return
+            timing = {f"{k[:-2]}_ms" if k != "inference_s" else "infer_ms": v * 1e3
+                      for k, v in response["timing"].items()}
+            if previous_ms is not None:
+                timing["prev_total_ms"] = previous_ms  # the previous request, received to answer sent
+            connection.send(wire.pack_openpi(wire.openpi_response(response, timing)))
+            previous_ms = (time.perf_counter() - received) * 1e3
+
+    def openpi_metadata(self) -> dict:
+        """What an openpi client receives on connect: :meth:`info`'s cameras, image size, workspace box and
+        limits, the msgpack limits, the act3d version, the observation fields expected
+        (:data:`act3d.real_robot.wire.OPENPI_OBSERVATION`) and the reply's ``actions`` columns."""
+        info = {k: v for k, v in self.info().items() if k not in ("ok", "type", "protocol")}
+        return {
+            "protocol": "openpi", "act3d_version": act3d.__version__, "wire_version": wire.PROTOCOL_VERSION, **info,
+            "msgpack_limits": {"max_depth": wire.MAX_DEPTH, "max_containers": wire.MAX_CONTAINERS,
+                               "max_container_len": wire.MAX_CONTAINER_LEN, "max_str_bytes": wire.MAX_STR_BYTES},
+            "auth": f"Authorization: {AUTH_SCHEMES['openpi']} <token>" if self.token else None,
+            "observation": wire.OPENPI_OBSERVATION,
+            "actions": {"shape": [1, len(wire.OPENPI_ACTION_FIELDS)], "dtype": "float64",
+                        "fields": list(wire.OPENPI_ACTION_FIELDS)},
+        }
 
     def info(self) -> dict:
         """What a client needs to know: cameras, resolution, workspace, limits."""
@@ -214,27 +280,33 @@ class PolicyServer:
 
     def _respond(self, request: Any, received: float) -> bytes:
         """A decoded request (or the error decoding it) -> response bytes. Never raises."""
+        return wire.pack(self._reply(request, received))
+
+    def _reply(self, request: Any, received: float, decode=wire.decode_request) -> dict:
+        """The request-handling core of both protocols: a decoded request (or the error decoding it), its
+        envelope checked by ``decode`` -> the response (:func:`act3d.real_robot.wire.keypose_response`, the
+        info, or :func:`act3d.real_robot.wire.error_response`). Never raises."""
         request_id = None
         try:
             if isinstance(request, Exception):
                 raise request
-            request = wire.decode_request(request)
+            request = decode(request)
             request_id = request.get("id")
             if request["type"] == "info":
-                return wire.pack({**self.info(), "id": request_id})
+                return {**self.info(), "id": request_id}
             job = self._prepare(request, received)
             self._run(job)
             timing = {"decode_s": job.queued - received, "wait_s": job.started - job.queued,
                       "inference_s": job.finished - job.started, "server_s": time.perf_counter() - received}
-            return wire.pack(wire.keypose_response(job.keypose, timing, request_id,
-                                                   workspace_inside_fraction=job.inside, batch_size=job.batch_size))
+            return wire.keypose_response(job.keypose, timing, request_id, workspace_inside_fraction=job.inside,
+                                         batch_size=job.batch_size)
         except Exception as err:  # every failure becomes a response; the connection keeps serving
             response = wire.error_response(err, request_id)
             if response["error"]["code"] == "internal":
                 log.exception("request %r failed", request_id)
             else:
                 log.info("request %r rejected: %s", request_id, err)
-            return wire.pack(response)
+            return response
 
     # -- preparation (connection threads) and inference (one thread) --------------------------------
 

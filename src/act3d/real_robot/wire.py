@@ -21,6 +21,12 @@ Requests (one msgpack map per WebSocket binary message)::
 Responses: ``{"ok": True, "type": ..., ...}`` (see :func:`keypose_response`, the server's info) or
 ``{"ok": False, "id": ..., "error": {"code", "field", "message"}}`` with ``code`` one of :data:`ERROR_CODES`.
 
+openpi's protocol (``act3d serve --protocol openpi``, :func:`decode_openpi_request`, :func:`openpi_response`):
+the request is the bare observation map, the ``predict`` request's fields (``type`` and ``id`` optional) with the
+instruction under ``instruction`` or openpi's ``prompt``; the reply is packed by :func:`pack_openpi` (arrays as
+openpi's bytes-keyed maps) and holds ``actions`` (1, 9) float64 = :data:`OPENPI_ACTION_FIELDS`, the keypose's
+fields by name and ``server_timing`` (milliseconds).
+
 Limits (checked while decoding, so that no message makes the decoder allocate more than about twice its own
 size): :data:`MAX_DEPTH` levels of nesting, :data:`MAX_CONTAINERS` maps and arrays per message,
 :data:`MAX_CONTAINER_LEN` entries per map or array, :data:`MAX_STR_BYTES` per string, no msgpack extension
@@ -64,6 +70,19 @@ MAX_ID_CHARS = 128
 MAX_CAMERA_PIXELS = 3840 * 2160  # 4K UHD: larger frames are refused (crop / resize on the robot computer)
 _CAMERA_KEYS = ("rgb", "depth", "depth_unit", "intrinsics", "extrinsics")
 _PREDICT_KEYS = ("type", "id", "cameras", "instruction", "ee_position", "ee_quat", "gripper_open")
+_OPENPI_KEYS = (*_PREDICT_KEYS, "prompt")
+#: what the 9 columns of an openpi reply's ``actions`` (1, 9) are
+OPENPI_ACTION_FIELDS = ("x", "y", "z", "qx", "qy", "qz", "qw", "gripper_open", "ignore_collisions")
+#: the observation map an openpi-mode server expects (sent in its metadata)
+OPENPI_OBSERVATION = {
+    "cameras": {"<camera name>": {
+        "rgb": "uint8 (H, W, 3)", "depth": "(H, W): uint16 millimetres (depth_unit 'mm') or float32/64 metres ('m')",
+        "depth_unit": "'mm' or 'm'", "intrinsics": "(3, 3) pixels",
+        "extrinsics": "(4, 4) T_world_camera, OpenCV axes, metres"}},
+    "instruction": "str (or openpi's 'prompt')", "ee_position": "(3,) metres, world = robot base frame",
+    "ee_quat": "(4,) x, y, z, w", "gripper_open": "0..1 (1 = open)",
+    "id": "optional int or str, echoed", "type": "optional, 'predict'",
+}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -207,6 +226,23 @@ def pack(obj: Any) -> bytes:
     return msgpack.packb(obj, default=_encode, use_bin_type=True)
 
 
+def _encode_openpi(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.newbyteorder("<") not in WIRE_DTYPES:
+            raise TypeError(f"array dtype {obj.dtype} cannot go on the wire (allowed: {[str(d) for d in WIRE_DTYPES]})")
+        arr = np.ascontiguousarray(obj, dtype=obj.dtype.newbyteorder("<"))
+        return {b"__ndarray__": True, b"data": arr.tobytes(), b"dtype": arr.dtype.str, b"shape": list(arr.shape)}
+    if isinstance(obj, np.generic):
+        return {b"__npgeneric__": True, b"data": obj.item(), b"dtype": obj.dtype.str}
+    raise TypeError(f"cannot encode {type(obj).__name__}")
+
+
+def pack_openpi(obj: Any) -> bytes:
+    """Python / numpy object -> msgpack bytes in openpi's layout: arrays as ``{b"__ndarray__": True, b"data",
+    b"dtype", b"shape"}`` maps, numpy scalars as ``{b"__npgeneric__": True, b"data", b"dtype"}`` (bytes keys)."""
+    return msgpack.packb(obj, default=_encode_openpi, use_bin_type=True)
+
+
 def unpack(data: bytes) -> Any:
     """msgpack bytes -> object (``__ndarray__`` maps as arrays). Raises :class:`FieldError`: field ``message``
     on anything undecodable or over the module's limits, the array's path (``cameras['front'].rgb``) for a
@@ -303,6 +339,30 @@ def decode_request(msg: Any) -> dict:
     return msg
 
 
+def decode_openpi_request(msg: Any) -> dict:
+    """An openpi-mode request (the bare observation map) -> the ``predict`` request it stands for: ``prompt``
+    becomes ``instruction``; ``type``, if given, must be ``predict``."""
+    if not isinstance(msg, dict):
+        raise FieldError("message", f"expected a msgpack map (the observation), got {type(msg).__name__}")
+    _unknown_keys(msg, _OPENPI_KEYS, "message")
+    if msg.get("type", "predict") != "predict":
+        raise FieldError("type", f"openpi mode takes observations only: leave 'type' out, got {_show(msg['type'])}")
+    request = {**msg, "type": "predict"}
+    if "prompt" in request:
+        if "instruction" in request:
+            raise FieldError("prompt", "give the instruction once, as 'instruction' or as openpi's 'prompt'")
+        request["instruction"] = _instruction(request.pop("prompt"), "prompt")
+    return decode_request(request)
+
+
+def _instruction(instruction: Any, field: str) -> str:
+    if not isinstance(instruction, str) or not instruction.strip():
+        raise FieldError(field, f"expected a non-empty string, got {_show(instruction)}")
+    if len(instruction) > MAX_INSTRUCTION_CHARS:
+        raise FieldError(field, f"{len(instruction)} characters, over the limit of {MAX_INSTRUCTION_CHARS}")
+    return instruction
+
+
 def decode_observation(msg: dict) -> Observation:
     """A ``predict`` request -> :class:`Observation` (depth in float32 metres, cameras at their own resolution).
     Raises :class:`FieldError` naming the first bad field."""
@@ -313,11 +373,7 @@ def decode_observation(msg: dict) -> Observation:
     for name in cameras:
         if not isinstance(name, str) or not name or len(name) > 100:
             raise FieldError(_child("cameras", name), "camera names must be strings of 1 to 100 characters")
-    instruction = msg.get("instruction")
-    if not isinstance(instruction, str) or not instruction.strip():
-        raise FieldError("instruction", f"expected a non-empty string, got {_show(instruction)}")
-    if len(instruction) > MAX_INSTRUCTION_CHARS:
-        raise FieldError("instruction", f"{len(instruction)} characters, over the limit of {MAX_INSTRUCTION_CHARS}")
+    instruction = _instruction(msg.get("instruction"), "instruction")
     ee_position = _vector(msg, "ee_position", 3)
     ee_quat = _vector(msg, "ee_quat", 4)
     if not geometry.is_unit_quat(ee_quat, atol=1e-2):
@@ -377,6 +433,20 @@ def keypose_response(keypose: Keypose, timing: dict, request_id: Any = None, **e
         },
         "timing": timing,
     }
+
+
+def openpi_response(response: dict, server_timing: dict) -> dict:
+    """A :func:`keypose_response` -> openpi's reply: ``actions`` (1, 9) float64 (:data:`OPENPI_ACTION_FIELDS`),
+    the keypose's fields by name, the workspace inside fraction, the batch size, ``id`` when the request had
+    one, and ``server_timing``; pack it with :func:`pack_openpi`."""
+    kp = response["keypose"]
+    actions = np.concatenate([kp["position"], kp["quat"], [float(kp["gripper_open"]), float(kp["ignore_collisions"])]])
+    out = {"actions": actions.reshape(1, len(OPENPI_ACTION_FIELDS)), **kp,
+           "workspace_inside_fraction": response.get("workspace_inside_fraction"),
+           "batch_size": response.get("batch_size"), "server_timing": server_timing}
+    if response.get("id") is not None:
+        out["id"] = response["id"]
+    return out
 
 
 def decode_keypose(response: dict) -> Keypose:
