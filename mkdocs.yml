@@ -63,6 +63,7 @@ nav:
   - Model: model.md
   - Training: training.md
   - Evaluation: evaluation.md
+  - Gymnasium: gymnasium.md
   - Visualisation: visualisation.md
   - Serving: serving.md
   - Robot walkthrough: robot.md
