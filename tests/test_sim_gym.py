@@ -63,8 +63,7 @@ def test_the_issues_example_makes_a_rendering_environment():
 
 
 def test_check_env_with_the_default_config_every_camera_and_rendering():
-    env = gym.make("act3d/put_groceries_in_cupboard-v0", image_size=64, render_mode="rgb_array",
-                   render_quality="fast")
+    env = gym.make("act3d/open_drawer-v0", image_size=64, render_mode="rgb_array", render_quality="fast")
     try:
         checked(env)
     finally:
@@ -80,10 +79,11 @@ FAST_ARM = EnvConfig(control=ControlConfig(max_velocity=4.0, contact_velocity=4.
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ALL_TASKS)
 def test_check_env_on_every_task(task):
-    """Without cameras (they are the same for every task: checked above), the rest of the check in full."""
+    """Without cameras and rendering (the same for every task: checked above), and without the check of closing
+    twice (it builds another environment: checked above), the rest of the check in full."""
     env = gym.make(f"act3d/{task}-v0", cameras=(), config=FAST_ARM)
     try:
-        checked(env, skip_render_check=True)
+        checked(env, skip_render_check=True, skip_close_check=True)
     finally:
         env.close()
 
@@ -252,3 +252,20 @@ def test_observations_convert_to_the_policys_type(reach):
     kp = gym_env.action_to_keypose(gym_env.keypose_to_action(Keypose(np.array([0.5, 0.0, 0.1]),
                                                                      np.array([0.0, 1.0, 0.0, 0.0]), False, True)))
     assert kp.position.tolist() == [0.5, 0.0, 0.1] and (kp.gripper_open, kp.ignore_collisions) == (False, True)
+
+
+def test_a_vector_environment_batches_the_spaces():
+    envs = gym.make_vec("act3d/push_button-v0", num_envs=2, vectorization_mode="sync", cameras=())
+    try:
+        obs, info = envs.reset(seed=[EVAL_SEED_OFFSET, EVAL_SEED_OFFSET + 1])
+        assert info["seed"].tolist() == [EVAL_SEED_OFFSET, EVAL_SEED_OFFSET + 1] and len(obs["instruction"]) == 2
+        envs.action_space.seed(0)
+        sample = envs.action_space.sample()
+        assert sample in envs.action_space and np.allclose(np.linalg.norm(sample["quat"], axis=-1), 1.0)
+        up = obs["ee_position"] + [0.0, 0.0, 0.02]
+        action = {"position": up, "quat": np.array([[1.0, 0.0, 0.0, 0.0]] * 2), "gripper_open": np.array([1, 1]),
+                  "ignore_collisions": np.array([0, 0])}
+        _, reward, terminated, truncated, info = envs.step(action)
+        assert info["keyposes"].tolist() == [1, 1] and not terminated.any() and not truncated.any()
+    finally:
+        envs.close()

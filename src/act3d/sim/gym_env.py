@@ -38,7 +38,8 @@ it for you)::
   ``reset()`` without a seed draws the simulator seed from ``np_random``. Episode i of ``act3d eval --seed k``
   is ``reset(seed=1_000_000 + k + i, options={"variation": i % num_variations})`` (``info["num_variations"]``).
 
-Every array returned is new (nothing returned is reused by a later call). The environment is deterministic
+``gymnasium.make_vec("act3d/<task>-v0", num_envs=n)`` batches the spaces (the quaternion's stays a unit-quaternion
+space). Every array returned is new (nothing returned is reused by a later call). The environment is deterministic
 under a seed (``check_env`` checks it; the motion planner's budget is a number of collision checks, not seconds).
 """
 
@@ -54,6 +55,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
+from gymnasium.vector.utils import batch_space
 
 from act3d.errors import ActionError, ConfigError
 from act3d.geometry import intrinsics_from_fovy
@@ -86,27 +88,36 @@ ACTION_KEYS = ("position", "quat", "gripper_open", "ignore_collisions")
 
 
 class UnitQuaternion(spaces.Box):
-    """A ``Box(-1, 1, (4,), float64)`` of unit quaternions (xyzw): it samples uniformly on the unit sphere and
-    contains only quaternions within ``tol`` of norm 1."""
+    """A ``Box(-1, 1, (*batch, 4), float64)`` of unit quaternions (xyzw): it samples uniformly on the unit sphere
+    and contains only quaternions within ``tol`` of norm 1. ``batch``: leading dimensions (a vector
+    environment's batched action space: :func:`gymnasium.vector.utils.batch_space` keeps it a UnitQuaternion)."""
 
-    def __init__(self, tol: float = QUAT_TOL, seed: int | np.random.Generator | None = None):
-        super().__init__(-1.0, 1.0, (4,), np.float64, seed=seed)
+    def __init__(self, tol: float = QUAT_TOL, batch: tuple[int, ...] = (),
+                 seed: int | np.random.Generator | None = None):
+        super().__init__(-1.0, 1.0, (*batch, 4), np.float64, seed=seed)
         self.tol = tol
 
     def sample(self, mask: None = None, probability: None = None) -> np.ndarray:
         if mask is not None or probability is not None:
             raise gym.error.Error("UnitQuaternion.sample: masks are not supported")
-        q = self.np_random.normal(size=4)
-        return q / np.linalg.norm(q)
+        q = self.np_random.normal(size=self.shape)
+        return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
     def contains(self, x: Any) -> bool:
-        return bool(super().contains(x) and abs(float(np.linalg.norm(np.asarray(x, np.float64))) - 1.0) <= self.tol)
+        if not super().contains(x):
+            return False
+        return bool(np.all(np.abs(np.linalg.norm(np.asarray(x, np.float64), axis=-1) - 1.0) <= self.tol))
 
     def __repr__(self) -> str:
-        return f"UnitQuaternion(tol={self.tol})"
+        return f"UnitQuaternion(tol={self.tol}, shape={self.shape})"
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, UnitQuaternion) and self.tol == other.tol
+        return isinstance(other, UnitQuaternion) and self.tol == other.tol and self.shape == other.shape
+
+
+@batch_space.register(UnitQuaternion)
+def _batch_unit_quaternion(space: UnitQuaternion, n: int = 1) -> UnitQuaternion:
+    return UnitQuaternion(space.tol, (n, *space.shape[:-1]), seed=copy.deepcopy(space.np_random))
 
 
 def _vector(action: Mapping, key: str, n: int) -> np.ndarray:
