@@ -119,6 +119,9 @@ def test_an_invalid_action_raises_naming_the_field(reach, change, field, match):
     with pytest.raises(ActionError, match=rf"action\['{field}'\]: .*{match}") as err:
         reach.step(action)
     assert err.value.field == field
+    with pytest.raises(ActionError, match=r"^action: expected a dict") as err:
+        reach.step([0.5, 0.0, 0.2])
+    assert err.value.field is None
     missing = {k: v for k, v in valid_action(reach).items() if k != "gripper_open"}
     with pytest.raises(ActionError, match=r"action\['gripper_open'\]: missing"):
         reach.step(missing)

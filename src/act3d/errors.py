@@ -44,11 +44,11 @@ class OutOfWorkspaceError(FieldError):
 
 class ActionError(Act3DError, ValueError):
     """An action given to a simulated environment (:mod:`act3d.sim.gym_env`) is invalid. ``field`` names the
-    action's entry (``position``, ``quat``, ``gripper_open``, ``ignore_collisions``); the message starts with
-    ``action['<field>']``."""
+    action's entry (``position``, ``quat``, ``gripper_open``, ``ignore_collisions``; None: the action as a whole);
+    the message starts with ``action['<field>']`` (or ``action``)."""
 
-    def __init__(self, field: str, message: str):
-        super().__init__(f"action[{field!r}]: {message}")
+    def __init__(self, field: str | None, message: str):
+        super().__init__(f"{'action' if field is None else f'action[{field!r}]'}: {message}")
         self.field = field
 
 

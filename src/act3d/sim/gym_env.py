@@ -68,10 +68,11 @@ from act3d.types import CameraObservation, Keypose, Observation
 
 #: the id of a task's environment
 ENV_ID = "act3d/{task}-v0"
-#: the box (metres, world = robot base frame) an action's position must lie in: the table's footprint with
-#: 10-16 cm to spare, from 9 cm below its top to 0.8 m above the robot's base. Every expert keypose of the 25
-#: tasks lies at least 10 cm inside it; the arm does not reach all of it (an unreachable keypose is a planner
-#: failure, ``ik_failed``, not an error).
+#: the box (metres, world = robot base frame) an action's position must lie in, around the table (its top spans
+#: x 0.16 to 0.96 and y -0.5 to 0.5 at z -0.112): from the robot's base to 4 cm past the table's far edge, 10 cm
+#: past either side, from 9 cm below the table top to 0.8 m above the base. The expert keyposes of 8 episodes
+#: of each of the 25 tasks (with those for distractors and equivalent orders) all lay at least 10 cm inside it.
+#: The arm does not reach all of it: an unreachable keypose is a planner failure (``ik_failed``), not an error.
 ACTION_LOWER = (0.0, -0.6, -0.2)
 ACTION_UPPER = (1.0, 0.6, 0.8)
 #: how far from 1 an action's quaternion norm may be (the executor's tolerance; it normalises the quaternion)
@@ -146,7 +147,7 @@ def action_to_keypose(action: Mapping, lower=ACTION_LOWER, upper=ACTION_UPPER) -
     """A validated action (the action space's ``Dict``) -> :class:`Keypose` (position and quaternion as given,
     float64; the executor normalises the quaternion). Raises :class:`ActionError` naming the entry."""
     if not isinstance(action, Mapping):
-        raise ActionError("action", f"expected a dict with {list(ACTION_KEYS)}, got {type(action).__name__}")
+        raise ActionError(None, f"expected a dict with {list(ACTION_KEYS)}, got {type(action).__name__}")
     unknown = [k for k in action if k not in ACTION_KEYS]
     if unknown:
         raise ActionError(str(unknown[0]), f"unknown entry (expected {list(ACTION_KEYS)})")
