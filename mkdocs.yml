@@ -78,6 +78,7 @@ nav:
       - Speed: results/speed.md
       - Serving: results/serving.md
       - The core restructure: results/refactor-check.md
+      - Viewpoints: results/viewpoints.md
   - API reference:
       - reference/index.md
       - act3d.model: reference/model.md
