@@ -44,3 +44,16 @@ class OutOfWorkspaceError(FieldError):
 
 class VizError(Act3DError, ValueError):
     """Malformed input to a visualisation function; the message names the field."""
+
+
+class WorkerDiedError(Act3DError):
+    """A job's worker process died (a crash, SIGKILL, the out-of-memory killer) more often than the local pool
+    runs a job again (:data:`act3d.sim.runner.workers.LOCAL_MAX_RETRIES`). The message names the job and the
+    cause (``exit code N`` or ``signal SIGKILL``). ``job`` is that job; ``finished`` holds ``(job, result)`` of the
+    jobs after it in job order that had finished when the command stopped (the results before it were all
+    yielded), so that a caller can keep them."""
+
+    def __init__(self, message: str, job=None, finished: list | None = None):
+        super().__init__(message)
+        self.job = job
+        self.finished = list(finished or [])

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from act3d.errors import ConfigError
+from act3d.errors import ConfigError, WorkerDiedError
 from act3d.geometry import quat_angle
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig
 from act3d.sim.runner.failures import CATEGORIES, categorise, object_points
@@ -69,14 +69,15 @@ def same_keypose(a, b) -> bool:
 
 
 def _policy_for(worker: Worker, env):
-    """The settings' policy, or the one its factory built for this task in this process."""
+    """The settings' policy, or the one its factory built for this task's environment in this process (kept
+    with the environment: a worker that closes the environment drops the policy too)."""
     p = worker.settings.policy
     if hasattr(p, "predict"):
         return p
-    policies = worker.cache.setdefault("policies", {})
-    if env.task_name not in policies:
-        policies[env.task_name] = p(env)
-    return policies[env.task_name]
+    cache = worker.task_cache(env.task_name)
+    if cache.get("env") is not env:
+        cache.update(env=env, policy=p(env))
+    return cache["policy"]
 
 
 def _episode(job: tuple[str, int, int], worker: Worker) -> dict:
@@ -159,7 +160,9 @@ def evaluate(
     the episodes, or Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.runner.workers.run_jobs`).
     ``completed``: episode records of an earlier, interrupted evaluation of the same policy and settings;
     an episode whose (task, seed, variation) is among them is not run again, its record is used as it is.
-    ``on_record(record)`` is called in this process as each episode run here finishes (e.g. to save it).
+    ``on_record(record)`` is called in this process as each episode run here finishes (e.g. to save it); when a
+    local worker process died too often (:class:`act3d.errors.WorkerDiedError`), also for the episodes after the
+    lost one that had finished, before the error is raised.
 
     Returns ``{"tasks": {task: {"episodes", "successes", "success_rate", "planner_failures",
     "policy_failures", "planner_failed_keyposes", "failure_categories": {category: count}, "backed_off_keyposes",
@@ -186,10 +189,17 @@ def evaluate(
     todo = [j for j in jobs if j not in done]
     if todo:
         settings = EpisodeSettings(policy, max_keyposes, cameras, stop_on_repeat, video_dir, annotate)
-        for record in run_jobs(todo, _episode, config or EnvConfig(), workers, "evaluating", ray_address, settings):
-            done[episode_key(record)] = record
+        try:
+            for record in run_jobs(todo, _episode, config or EnvConfig(), workers, "evaluating", ray_address,
+                                   settings):
+                done[episode_key(record)] = record
+                if on_record is not None:
+                    on_record(record)
+        except WorkerDiedError as err:  # keep the episodes after the lost one that had finished too
             if on_record is not None:
-                on_record(record)
+                for _, record in err.finished:
+                    on_record(record)
+            raise
     records = [done[j] for j in jobs]
     out: dict = {"tasks": {}, "episodes": records, "seed": seed, "stop_on_repeat": stop_on_repeat,
                  "reused_episodes": len(jobs) - len(todo)}
