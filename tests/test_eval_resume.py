@@ -33,11 +33,11 @@ def test_an_interrupted_evaluation_resumes_with_the_same_records(tmp_path, monke
 
     run_episode, calls = sim_evaluate._episode, []
 
-    def failing_third(job):
+    def failing_third(job, worker):
         calls.append(job)
         if len(calls) == 3:
             raise RuntimeError("simulated crash")
-        return run_episode(job)
+        return run_episode(job, worker)
 
     monkeypatch.setattr(sim_evaluate, "_episode", failing_third)
     with pytest.raises(RuntimeError, match="simulated crash"):
