@@ -59,8 +59,11 @@ def _demos(args) -> int:
     from act3d.sim.runner.expert_demos import record_demos
     from act3d.sim.task_names import parse_tasks
 
-    stats = record_demos(parse_tasks(args.tasks), args.episodes, args.out, args.seed, args.workers, _env_config(args),
-                         ray_address=args.ray)
+    try:
+        stats = record_demos(parse_tasks(args.tasks), args.episodes, args.out, args.seed, args.workers,
+                             _env_config(args), ray_address=args.ray, resume=args.resume)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: record_demos said what the file keeps
+        return 130
     print(f"{'task':<26}{'ok':>5}{'tried':>7}{'rate':>8}{'keypose mismatch':>18}  failures")
     for task, s in stats.items():
         print(f"{task:<26}{s['succeeded']:>5}{s['attempted']:>7}{s['success_rate']:>8.1%}"
@@ -127,6 +130,9 @@ def register(subparsers) -> None:
     d = sub.add_parser("demos", help="record expert demonstrations into an HDF5 file")
     common(d, "episodes per task (default 10); failed expert episodes are discarded and counted")
     d.add_argument("--out", required=True, help="HDF5 file to create or append to")
+    d.add_argument("--resume", action="store_true",
+                   help="continue the interrupted run recorded in --out: record only its missing episodes (refused "
+                        "when the tasks, episodes, seed, expert versions or simulator settings differ)")
     d.set_defaults(func=_demos)
 
     e = sub.add_parser("eval", help="evaluate a policy on evaluation seeds (disjoint from training seeds)")

@@ -1,11 +1,13 @@
 """Reading and writing demonstration files: one HDF5 file per dataset, robomimic-like layout.
 
-    data/                       attrs: format = "act3d-demos", format_version
+    data/                       attrs: format = "act3d-demos", format_version; optional JSON text attributes
+                                (``recording``: the run of ``act3d sim demos`` that wrote the last demos)
       demo_<i>/                 one demonstration; every key is listed in act3d.data.schema.KEYS
         obs/<camera>_rgb ...    images gzip-compressed, one chunk per frame
 
 Crash safety. A demo is written under ``data/_incomplete_demo_<i>``, renamed to ``demo_<i>`` when
-complete, then the file is flushed. Until that flush nothing already on disk is touched: the
+complete (with the file's JSON attributes that go with it, :meth:`DemoWriter.append`'s ``info``), then the file
+is flushed. Until that flush nothing already on disk is touched: the
 writer disables HDF5's metadata-cache evictions (metadata reaches the disk only at a flush) and
 creates files with the ``"none"`` file-space strategy (freed space is never reused, so new data
 cannot overwrite bytes the last flushed state refers to). A writer killed mid-demo leaves a file
@@ -107,8 +109,20 @@ class DemoWriter:
     def __len__(self) -> int:
         return len(demo_names(self._data))
 
-    def append(self, demo: Demo) -> int:
-        """Validate and write ``demo``; returns its index i (stored as ``data/demo_<i>``).
+    def info(self, name: str):
+        """The file's JSON attribute ``name`` (e.g. ``recording``), parsed; None when it has none."""
+        return json_attribute(self._data, name, self.path)
+
+    def set_info(self, info: dict) -> None:
+        """Set JSON attributes of the file (name -> JSON-able value) and flush."""
+        for key, text in _info_texts(info).items():
+            self._data.attrs[key] = text
+        self._file.flush()
+
+    def append(self, demo: Demo, info: dict | None = None) -> int:
+        """Validate and write ``demo``; returns its index i (stored as ``data/demo_<i>``). ``info``: JSON
+        attributes of the file (as :meth:`set_info`) set with the demo: the flush that makes the demo part of
+        the file writes them too, so a file never holds the one without the other.
 
         Raises :class:`DataError` naming the file and demo when the demo is invalid; nothing is
         written then, and a failure mid-write removes the partial group.
@@ -117,9 +131,12 @@ class DemoWriter:
         name = f"demo_{index}"
         demo = check_demo(demo, f"{self.path}: {name} (task {demo.task!r})")
         tmp = INCOMPLETE_PREFIX + name
+        texts = _info_texts(info or {})  # not JSON-able: refused before anything is written
         try:
             _write_group(self._data.create_group(tmp), demo)
             self._data.move(tmp, name)
+            for key, text in texts.items():
+                self._data.attrs[key] = text
         except BaseException:
             if tmp in self._data:
                 del self._data[tmp]
@@ -127,6 +144,27 @@ class DemoWriter:
         self._file.flush()
         self._next += 1
         return index
+
+
+def _info_texts(info: dict) -> dict[str, str]:
+    texts = {}
+    for key, value in info.items():
+        if key in ("format", "format_version"):
+            raise ValueError(f"info: {key!r} is the file format's own attribute")
+        texts[key] = json.dumps(value)
+    return texts
+
+
+def json_attribute(data: h5py.Group, name: str, path: Path):
+    """Attribute ``name`` of a demo file's ``data`` group, parsed from its JSON text; None when absent.
+    :class:`DataError` naming the file and attribute when it is not JSON text."""
+    if name not in data.attrs:
+        return None
+    value = data.attrs[name]
+    try:
+        return json.loads(value.decode() if isinstance(value, bytes) else value)
+    except (TypeError, ValueError, UnicodeDecodeError) as err:
+        raise DataError(f"{path}: data.attrs[{name!r}]: not JSON text ({err})") from None
 
 
 def _write_group(g: h5py.Group, demo: Demo) -> None:
@@ -307,3 +345,7 @@ class DemoReader:
     def tasks(self) -> list[str]:
         """Sorted task names present in the file."""
         return sorted({view.task for view in self})
+
+    def info(self, name: str):
+        """The file's JSON attribute ``name`` (e.g. ``recording``), parsed; None when it has none."""
+        return json_attribute(self._data(), name, self.path)

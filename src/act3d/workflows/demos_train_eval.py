@@ -3,7 +3,9 @@
 1. demos: ``episodes`` expert episodes per task (training seeds 0 .. demos - 1) into ``demos.hdf5``;
    reused when ``demos.json`` (written after a finished recording) asks for the same tasks, demo
    count, image size and expert versions (``Task.expert_version``) and the file still holds the
-   demos it counted; a demo file that does not match is an error (never overwritten).
+   demos it counted; a demo file that does not match is an error (never overwritten). An interrupted recording
+   (``demos.partial.hdf5``) is resumed (:func:`act3d.sim.runner.expert_demos.record_demos`' ``resume``), or
+   recorded again when its settings differ.
 2. train: the named config (``--config``, ``--set`` overrides, as ``act3d train``) into ``train/``,
    resuming when it already holds checkpoints (the config must then be the same, as for ``--resume``).
 3. evaluate: ``runs`` x ``episodes`` per task with
@@ -91,9 +93,18 @@ def prepare_demos(
                              "remove both to record again")
         return {"path": str(path), "reused": True, "counts": counts, "record": None}
     partial = folder / "demos.partial.hdf5"
-    partial.unlink(missing_ok=True)  # an interrupted recording of ours
     config = EnvConfig(image_size=image_size, render_quality=render_quality)
-    stats = record_demos(tasks, demos, str(partial), seed=0, workers=workers, config=config, ray_address=ray_address)
+    interrupted = partial.exists()
+    try:  # an interrupted recording of ours goes on where it stopped
+        stats = record_demos(tasks, demos, str(partial), seed=0, workers=workers, config=config,
+                             ray_address=ray_address, resume=True)
+    except ConfigError as err:  # ... unless it was recorded with other settings: then it is recorded again
+        if not interrupted:
+            raise
+        print(f"{err}: recording {partial} again", flush=True)
+        partial.unlink()
+        stats = record_demos(tasks, demos, str(partial), seed=0, workers=workers, config=config,
+                             ray_address=ray_address)
     counts = demo_counts(partial)
     missing = [t for t in tasks if counts.get(t, 0) == 0]
     if missing:

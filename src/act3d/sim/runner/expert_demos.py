@@ -8,17 +8,35 @@ arrival. Failed expert episodes are discarded and counted.
 
 Seeds: episode i of a run with ``seed`` uses simulator seed ``seed + i``; training seeds must stay
 below :data:`act3d.sim.env.EVAL_SEED_OFFSET` (evaluation uses seeds from there on).
+
+Interrupted runs. :func:`record_demos` appends the demos in job order (task by task, seeds in order), each
+with the file's ``recording`` attribute (:data:`RECORDING_ATTR`, JSON): the run's identity (tasks, episodes per
+task, seed, the tasks' expert versions, the simulator settings), the index of its first demo in the file, how
+many of its jobs are done and the statistics so far. Both reach the disk in one flush (a failed expert episode
+updates the attribute alone), so a run stopped in any way (Ctrl-C, SIGTERM, a kill, a crash, a worker process
+that died too often) leaves a valid file holding every demo finished in job order, and a record that says so.
+Ctrl-C and SIGTERM wait for a demo being written to be complete. ``resume=True`` (``act3d sim demos
+--resume``) continues the run the record describes: it runs only the jobs after the last one done, so the file
+ends as an uninterrupted run leaves it (the same demos, bit for bit, in the same order); a file whose record
+has another identity is refused, naming each difference. Without ``resume`` a run appends a new run after what
+the file holds. A job that finished out of order (after a job still running) when the run stopped is run again.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import closing, contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from act3d.data.keyposes import detect_keyposes, motion_span
 from act3d.data.schema import SIM_SOURCE, CameraFrames, Demo, sim_render_quality
-from act3d.errors import ConfigError
+from act3d.errors import ConfigError, WorkerDiedError
 from act3d.sim.env import EVAL_SEED_OFFSET, EnvConfig, SimEnv
 from act3d.sim.runner.workers import Worker, run_jobs
 from act3d.sim.tasks import get_task
@@ -165,34 +183,153 @@ def check_render_quality_matches(out: str, quality: str) -> None:
             return  # one file holds one preset, so its first simulator demo tells
 
 
+#: the demo file's attribute (JSON) describing the recording run that wrote its last demos
+RECORDING_ATTR = "recording"
+
+
+def recording_identity(tasks: list[str], episodes: int, seed: int, config: EnvConfig) -> dict:
+    """What decides a recording run's demos, as JSON values: the task list, episodes per task, the seed, each
+    task's expert version and every simulator setting (:class:`EnvConfig`'s fields)."""
+    import json
+
+    return json.loads(json.dumps({
+        "tasks": list(tasks), "episodes": episodes, "seed": seed,
+        "expert_versions": {t: get_task(t).expert_version for t in tasks}, **dataclasses.asdict(config),
+    }))
+
+
+def _differences(saved: dict, identity: dict) -> list[str]:
+    out = []
+    for key in sorted(set(saved) | set(identity)):
+        a, b = saved.get(key), identity.get(key)
+        if a == b:
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{key}[{k!r}] {a.get(k)!r} there, {b.get(k)!r} here" for k in sorted(set(a) | set(b))
+                    if a.get(k) != b.get(k)]
+        else:
+            out.append(f"{key} {a!r} there, {b!r} here")
+    return out
+
+
+def _new_stats(tasks: list[str]) -> dict[str, dict]:
+    return {t: {"attempted": 0, "succeeded": 0, "failures": {}, "keypose_mismatches": 0} for t in tasks}
+
+
+@contextmanager
+def _held_interrupts() -> Iterator[Callable]:
+    """Ctrl-C and SIGTERM raise KeyboardInterrupt, except inside ``with held():`` (the context this yields),
+    where one arriving is held until the block ends: a demo and its record are written whole. Only in the main
+    thread (elsewhere signals cannot be handled; the context then changes nothing)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield contextmanager(lambda: (yield))
+        return
+    state = {"holding": False, "pending": None}
+
+    def handler(signum, frame):
+        name = signal.Signals(signum).name
+        if state["holding"]:
+            state["pending"] = name
+            return
+        raise KeyboardInterrupt(name)
+
+    @contextmanager
+    def held():
+        state["holding"] = True
+        try:
+            yield
+        finally:
+            state["holding"] = False
+        if state["pending"] is not None:
+            raise KeyboardInterrupt(state["pending"])
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield held
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
 def record_demos(
     tasks: list[str], episodes: int, out: str, seed: int = 0, workers: int = 1, config: EnvConfig | None = None,
-    ray_address: str | None = None,
+    ray_address: str | None = None, resume: bool = False,
 ) -> dict[str, dict]:
     """Record ``episodes`` expert episodes per task into HDF5 file ``out`` (appending), in ``workers``
     local processes or as Ray tasks on the cluster at ``ray_address`` (:func:`act3d.sim.runner.workers.run_jobs`).
+    ``resume``: continue the interrupted run recorded in ``out`` (module docstring); a file without one, or
+    with a run of another identity (:func:`recording_identity`), is refused with :class:`ConfigError`, and a file
+    that does not exist is recorded from the start.
 
     Returns per task: ``attempted``, ``succeeded``, ``success_rate``, ``failures`` (reason -> count),
-    ``keypose_mismatches`` (episodes whose detected keypose count differs from the expert's).
+    ``keypose_mismatches`` (episodes whose detected keypose count differs from the expert's); after a resume,
+    those of the whole run.
     """
-    from act3d.data.store import DemoWriter
+    from pathlib import Path
+
+    from act3d.data.store import DemoReader, DemoWriter
 
     if seed < 0 or seed + episodes > EVAL_SEED_OFFSET:
         raise ConfigError(f"training seeds must lie in [0, {EVAL_SEED_OFFSET}); got seed={seed}, episodes={episodes}")
     config = config or EnvConfig()
+    jobs = episode_jobs(tasks, episodes, seed)
+    identity = recording_identity(tasks, episodes, seed, config)
+    saved = None
+    if Path(out).exists():
+        with DemoReader(out) as reader:  # refusals leave the file as it is
+            saved, count = reader.info(RECORDING_ATTR), len(reader)
+        if resume:
+            if not isinstance(saved, dict) or not isinstance(saved.get("identity"), dict):
+                raise ConfigError(f"--resume: {out} holds no record of a recording run to continue (written before "
+                                  "runs were recorded, or not by act3d sim demos); record into another file")
+            diff = _differences(saved["identity"], identity)
+            if diff:
+                raise ConfigError(f"--resume: {out} holds a recording run with other settings ({'; '.join(diff)}); "
+                                  "resume it with its settings, or record into another file")
+            expected = saved["first_demo"] + sum(s["succeeded"] for s in saved["stats"].values())
+            if count != expected:
+                raise ConfigError(f"--resume: {out} holds {count} demos, but its recording run's record accounts for "
+                                  f"{expected}; record into another file")
+        elif isinstance(saved, dict) and saved.get("jobs_done", 0) < saved.get("total_jobs", 0):
+            print(f"{out}: its last recording run stopped after {saved['jobs_done']} of {saved['total_jobs']} "
+                  "episodes; this run is appended after it (--resume would continue that run instead)",
+                  file=sys.stderr, flush=True)
     check_render_quality_matches(out, config.render_quality)
-    stats = {t: {"attempted": 0, "succeeded": 0, "failures": {}, "keypose_mismatches": 0} for t in tasks}
-    with DemoWriter(out) as writer:
-        jobs = episode_jobs(tasks, episodes, seed)
-        for r in run_jobs(jobs, _record_job, config, workers, "recording demos", ray_address=ray_address):
-            s = stats[r.task]
-            s["attempted"] += 1
-            if r.success:
-                s["succeeded"] += 1
-                s["keypose_mismatches"] += int(r.detected_keyposes != r.expert_keyposes)
-                writer.append(r.demo)
-            else:
-                s["failures"][r.reason] = s["failures"].get(r.reason, 0) + 1
+    with DemoWriter(out) as writer, _held_interrupts() as held:
+        if resume and saved is not None:
+            record = saved
+            stats = record["stats"]
+        else:
+            stats = _new_stats(tasks)
+            record = {"identity": identity, "first_demo": len(writer), "jobs_done": 0, "total_jobs": len(jobs),
+                      "stats": stats}
+            with held():
+                writer.set_info({RECORDING_ATTR: record})
+        results = run_jobs(jobs[record["jobs_done"]:], _record_job, config, workers, "recording demos",
+                           ray_address=ray_address)
+        try:
+            with closing(results):  # stopped by an error here: the workers are stopped at once
+                for r in results:
+                    with held():
+                        s = stats[r.task]
+                        s["attempted"] += 1
+                        record["jobs_done"] += 1
+                        if r.success:
+                            s["succeeded"] += 1
+                            s["keypose_mismatches"] += int(r.detected_keyposes != r.expert_keyposes)
+                            writer.append(r.demo, info={RECORDING_ATTR: record})
+                        else:
+                            s["failures"][r.reason] = s["failures"].get(r.reason, 0) + 1
+                            writer.set_info({RECORDING_ATTR: record})
+        except (KeyboardInterrupt, WorkerDiedError) as err:
+            kept = len(writer) - record["first_demo"]
+            note = (f"{out} keeps the {kept} demos of this run ({record['jobs_done']} of {len(jobs)} episodes done); "
+                    "the same command with --resume records the rest")
+            if isinstance(err, WorkerDiedError):
+                raise WorkerDiedError(f"{err}; {note}", err.job, err.finished) from err
+            print(f"interrupted ({err or 'Ctrl-C'}): {note}", file=sys.stderr, flush=True)
+            raise
+    stats = {t: dict(s) for t, s in stats.items()}
     for s in stats.values():
         s["success_rate"] = s["succeeded"] / max(1, s["attempted"])
     return stats
