@@ -1,8 +1,15 @@
 """``act3d eval --resume``: an evaluation interrupted by an error keeps its finished episodes in
 OUT/episodes.jsonl, and resuming runs only the rest and gives the records of an uninterrupted evaluation;
-a resumed evaluation can grow by a run; a changed setting is refused naming it, and nothing is overwritten."""
+a resumed evaluation can grow by a run; a changed setting is refused naming it, and nothing is overwritten; a worker
+process killed mid-evaluation costs nothing but time."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -71,3 +78,54 @@ def test_an_interrupted_evaluation_resumes_with_the_same_records(tmp_path, monke
         assert main(["eval", str(checkpoint), *ARGS, "--out", str(cut), "--resume", flag, value]) != 0
         assert message in capsys.readouterr().err
         assert (cut / "episodes.jsonl").read_bytes() == log and (cut / "results.json").read_bytes() == results
+
+
+def _pool_workers(pid: int) -> list[int]:
+    """Process ids of the multiprocessing (spawn) workers whose parent is ``pid``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            stat, cmdline = (entry / "stat").read_text(), (entry / "cmdline").read_bytes()
+            if entry.name.isdigit() and int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"spawn_main" in cmdline:
+                found.append(int(entry.name))
+        except (OSError, IndexError, ValueError):
+            continue
+    return found
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_evaluation_costs_nothing_but_time(tmp_path):
+    """kill -9 of a worker process while `act3d eval --workers 2` runs: the command still ends with every episode,
+    and each is the episode of an evaluation without the kill."""
+    import torch
+
+    checkpoint = tmp_path / "ckpt"
+    tiny_model(["front", "wrist"], 32).save_pretrained(checkpoint)
+    args = ["eval", str(checkpoint), "--tasks", "reach_target", "--episodes", "3", "--max-keyposes", "2"]
+    killed, whole = tmp_path / "killed", tmp_path / "whole"
+    proc = subprocess.Popen([sys.executable, "-m", "act3d.cli", *args, "--workers", "2", "--out", str(killed)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        log, end = killed / "episodes.jsonl", time.time() + 180
+        while not (log.exists() and len(log.read_text().splitlines()) >= 2):  # the header and one episode
+            assert proc.poll() is None and time.time() < end, proc.communicate()
+            time.sleep(0.02)
+        victims = _pool_workers(proc.pid)
+        assert len(victims) == 2, victims
+        os.kill(victims[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=240)  # the test's time limit
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert "died (signal SIGKILL)" in err, err
+
+    # the same evaluation without the kill, here, with the torch threads a pool worker gets (cores // 2)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // 2))
+    try:
+        assert main([*args, "--out", str(whole)]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    assert [without_times(r) for r in episodes(killed)] == [without_times(r) for r in episodes(whole)]
+    saved = [json.loads(line)["record"] for line in log.read_text().splitlines()[1:]]
+    assert without_times(saved) == without_times(episodes(whole)[0])  # each saved once, in episode order
