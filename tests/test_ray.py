@@ -3,15 +3,25 @@ pool under the same seeds (recorded demo arrays, evaluation records), the shared
 worker process, an episode whose worker process died run again (each result once), and one-line errors
 for a wrong address, a missing ``ray`` install and ``act3d eval --device cuda`` without CUDA.
 
-One local Ray instance (2 CPUs) serves the whole module; it is started here, so ``--ray auto`` uses it."""
+One local Ray cluster (2 CPUs) serves the whole module, and this process connects to it, so ``--ray auto`` uses it.
+The cluster is started by ``ray start --head --block`` in a process of its own: Ray forks its daemons (with a
+``preexec_fn``, so a real fork) from the process that starts them, and a fork of a test process that has grown
+large late in the suite can fail for memory (``OSError: [Errno 12] Cannot allocate memory``); that process is
+launched by ``subprocess`` without a ``preexec_fn`` (vfork: nothing of this process is copied), so these tests
+run the same however large this process is. Connecting forks nothing."""
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
+import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,16 +34,69 @@ from act3d.sim.env import EnvConfig  # noqa: E402
 from act3d.sim.runner.workers import run_jobs  # noqa: E402
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _children(pid: int) -> set[int]:
+    """Process ids whose parent is ``pid``."""
+    found = set()
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                found.add(int(entry.name))
+        except (OSError, IndexError, ValueError):
+            continue
+    return found
+
+
 @pytest.fixture(scope="module")
 def cluster():
+    """A 2-CPU Ray cluster in processes of its own (module docstring), this process connected to it."""
     import logging
 
-    # this module's job functions are not importable by the workers: send them by value
-    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
-    yield
-    ray.shutdown()
-    ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    port, before = _free_port(), _children(os.getpid())
+    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths must stay under 108 bytes
+    log = open(Path(temp) / "ray-start.log", "w+")  # noqa: SIM115 (closed below)
+    head = subprocess.Popen(
+        [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
+         "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}"],
+        stdout=log, stderr=subprocess.STDOUT, start_new_session=True)  # its own process group
+    try:
+        end = time.monotonic() + 120
+        while True:
+            try:
+                ray.init(address=f"127.0.0.1:{port}", logging_level=logging.WARNING)
+                break
+            except ConnectionError:
+                if head.poll() is not None or time.monotonic() > end:
+                    log.seek(0)
+                    raise RuntimeError(f"ray start --head did not start a cluster:\n{log.read()}") from None
+                time.sleep(0.5)
+        # nothing was forked from this process but the head (vfork): what these tests need does not depend on its size
+        assert _children(os.getpid()) - before <= {head.pid}
+        # this module's job functions are not importable by the workers: send them by value
+        ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+        yield
+    finally:
+        ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+        ray.shutdown()
+        # the head and the daemons it started (its process group; its worker processes end with the raylet); a
+        # graceful stop takes ~35 s on 2 busy cores, and nothing of this cluster outlives the module
+        for sig, wait_s in ((signal.SIGTERM, 5), (signal.SIGKILL, 30)):
+            try:
+                os.killpg(head.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                head.wait(wait_s)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        log.close()
+        shutil.rmtree(temp, ignore_errors=True)
 
 
 def _remember(job: int, worker):
