@@ -104,3 +104,25 @@ def test_tiny_benchmark_end_to_end_then_rerun_reuses_demos(tmp_path, capsys, mon
     assert json.loads((out / "benchmark.json").read_text())["demos"]["reused"]
     # the finished evaluation's episode is reused from eval/episodes.jsonl, not run again
     assert json.loads((out / "eval" / "results.json").read_text())["reused_episodes"] == 1
+
+
+def test_an_interrupted_benchmark_recording_is_resumed(tmp_path, monkeypatch):
+    pytest.importorskip("mujoco")
+    import act3d.sim.runner.expert_demos as expert_demos
+
+    run_jobs, record_job, ran = expert_demos.run_jobs, expert_demos._record_job, []
+
+    def one_then_ctrl_c(jobs, *args, **kwargs):
+        for n, result in enumerate(run_jobs(jobs, *args, **kwargs)):
+            if n == 1:
+                raise KeyboardInterrupt
+            yield result
+
+    monkeypatch.setattr(expert_demos, "run_jobs", one_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        prepare_demos(tmp_path, ["reach_target"], 2, 32, 1)
+    monkeypatch.setattr(expert_demos, "run_jobs", run_jobs)
+    monkeypatch.setattr(expert_demos, "_record_job", lambda job, worker: ran.append(job) or record_job(job, worker))
+    got = prepare_demos(tmp_path, ["reach_target"], 2, 32, 1)
+    assert [job[1] for job in ran] == [1] and got["counts"] == {"reach_target": 2} and not got["reused"]
+    assert got["record"]["reach_target"]["attempted"] == 2
