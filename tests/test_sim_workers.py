@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -14,11 +15,14 @@ SCRIPT = textwrap.dedent('''
     _HELD = []
 
     def job(i, worker):
+        import os, sys
         _HELD.append(mp.get_context("spawn").RLock())  # a named semaphore held by the worker (as tqdm's lock)
-        return 2 * i
+        return 2 * i, "torch" in sys.modules, os.environ["OMP_NUM_THREADS"]
 
     if __name__ == "__main__":
-        print(list(run_jobs(list(range(4)), job, EnvConfig(), workers=2)))
+        results = list(run_jobs(list(range(4)), job, EnvConfig(), workers=2))
+        print({(torch, threads) for _, torch, threads in results})
+        print([r[0] for r in results])
 ''')
 
 
@@ -27,7 +31,11 @@ def test_pool_returns_results_in_order_and_its_workers_leak_nothing(tmp_path):
     script.write_text(SCRIPT)
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.strip().splitlines()[-1] == "[0, 2, 4, 6]"
+    lines = done.stdout.strip().splitlines()
+    assert lines[-1] == "[0, 2, 4, 6]"
+    # a job that needs no torch runs without it (~650 MB less per worker); torch would start with its share of cores
+    threads = max(1, (os.cpu_count() or 1) // 2)
+    assert lines[-2] == str({(False, str(threads))})
     # a terminated worker leaves its semaphores to the resource tracker, which warns at shutdown
     assert "leaked" not in done.stderr, done.stderr
 

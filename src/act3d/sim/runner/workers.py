@@ -7,7 +7,10 @@ process and task, and jobs come grouped by task) and a per-process cache.
 Worker processes split the CPU cores between them: each gets ``cores // workers`` torch threads and
 as many Mesa (llvmpipe) render threads, unless ``LP_NUM_THREADS`` is already set. Without this, two
 workers on two cores each run two torch threads and the policy's small ops wait on descheduled threads
-(measured on 2 cores: 4 push_button evaluation episodes, 56 keyposes, 54.3 s before, 15.3 s after).
+(measured on 2 cores: 4 push_button evaluation episodes, 56 keyposes, 54.3 s before, 15.3 s after). A worker
+imports torch only when its job needs it (a process with torch holds about 650 MB more; recording demos needs
+none): the thread count is set on torch when the call's settings loaded it, else through ``OMP_NUM_THREADS``,
+which torch reads when it is imported.
 
 A worker process that dies (SIGKILL, the out-of-memory killer, a segfault in EGL, MuJoCo or OMPL) never hangs
 the call. The local pool is a :class:`concurrent.futures.ProcessPoolExecutor` (spawned processes), which
@@ -68,7 +71,8 @@ class Worker:
     function may keep per-process state in, and :meth:`task_cache`, a dict per task that goes with the task's
     environment (e.g. a policy built for that environment)."""
 
-    def __init__(self, config: EnvConfig, settings: Any, max_envs: int = MAX_ENVS):
+    def __init__(self, config: EnvConfig, settings: Any, max_envs: int | None = None):
+        max_envs = MAX_ENVS if max_envs is None else max_envs
         if max_envs < 1:
             raise ConfigError(f"max_envs must be >= 1, got {max_envs}")
         self.config, self.settings, self.max_envs = config, settings, max_envs
@@ -114,9 +118,10 @@ def _init(key: str, fn: Callable, config: EnvConfig, settings: Any, threads: int
           running=None, spill: str | None = None) -> None:
     """Set up this process's :class:`Worker` for call ``key`` (closing a previous call's environments)."""
     if threads is not None:  # a pool worker: its share of the cores
-        import torch
-
-        torch.set_num_threads(threads)
+        if "torch" in sys.modules:  # e.g. loaded with the settings (an evaluation's policy)
+            sys.modules["torch"].set_num_threads(threads)
+        else:  # torch is not imported for this (~650 MB per process, recording needs none): it reads this if loaded
+            os.environ["OMP_NUM_THREADS"] = str(threads)
         os.environ.setdefault("LP_NUM_THREADS", str(threads))
     if running is not None:  # a local pool's worker: Ctrl-C is for the parent, which stops the workers
         signal.signal(signal.SIGINT, signal.SIG_IGN)
