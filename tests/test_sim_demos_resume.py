@@ -76,7 +76,7 @@ def test_an_interrupted_recording_resumes_with_only_the_missing_episodes(whole, 
     monkeypatch.setattr(expert_demos, "run_jobs", two_then_ctrl_c)
     with pytest.raises(KeyboardInterrupt):
         record_demos(["reach_target"], EPISODES, str(cut), seed=SEED, config=EnvConfig(image_size=SIZE))
-    assert "keeps the 2 demos of this run (2 of 4 episodes done)" in capsys.readouterr().err
+    assert "keeps this run's 2 finished demos (2 of 4 episodes done)" in capsys.readouterr().err
     assert validate_file(cut) == [] and recording(cut)["jobs_done"] == 2
 
     monkeypatch.setattr(expert_demos, "run_jobs", run_jobs)

@@ -323,8 +323,8 @@ def record_demos(
                             writer.set_info({RECORDING_ATTR: record})
         except (KeyboardInterrupt, WorkerDiedError) as err:
             kept = len(writer) - record["first_demo"]
-            note = (f"{out} keeps the {kept} demos of this run ({record['jobs_done']} of {len(jobs)} episodes done); "
-                    "the same command with --resume records the rest")
+            note = (f"{out} keeps this run's {kept} finished demo{'' if kept == 1 else 's'} ({record['jobs_done']} of "
+                    f"{len(jobs)} episodes done); the same command with --resume records the rest")
             if isinstance(err, WorkerDiedError):
                 raise WorkerDiedError(f"{err}; {note}", err.job, err.finished) from err
             print(f"interrupted ({err or 'Ctrl-C'}): {note}", file=sys.stderr, flush=True)
