@@ -9,13 +9,13 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
 pytest.importorskip("mujoco")
 
 from fixtures_models import tiny_model  # noqa: E402
+from fixtures_processes import pool_workers  # noqa: E402
 
 import act3d.sim.runner.evaluate as sim_evaluate  # noqa: E402
 from act3d.cli import main  # noqa: E402
@@ -80,19 +80,6 @@ def test_an_interrupted_evaluation_resumes_with_the_same_records(tmp_path, monke
         assert (cut / "episodes.jsonl").read_bytes() == log and (cut / "results.json").read_bytes() == results
 
 
-def _pool_workers(pid: int) -> list[int]:
-    """Process ids of the multiprocessing (spawn) workers whose parent is ``pid``."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        try:
-            stat, cmdline = (entry / "stat").read_text(), (entry / "cmdline").read_bytes()
-            if entry.name.isdigit() and int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"spawn_main" in cmdline:
-                found.append(int(entry.name))
-        except (OSError, IndexError, ValueError):
-            continue
-    return found
-
-
 @pytest.mark.slow
 def test_a_worker_killed_mid_evaluation_costs_nothing_but_time(tmp_path):
     """kill -9 of a worker process while `act3d eval --workers 2` runs: the command still ends with every episode,
@@ -110,7 +97,7 @@ def test_a_worker_killed_mid_evaluation_costs_nothing_but_time(tmp_path):
         while not (log.exists() and len(log.read_text().splitlines()) >= 2):  # the header and one episode
             assert proc.poll() is None and time.time() < end, proc.communicate()
             time.sleep(0.02)
-        victims = _pool_workers(proc.pid)
+        victims = pool_workers(proc.pid)
         assert len(victims) == 2, victims
         os.kill(victims[0], signal.SIGKILL)
         _, err = proc.communicate(timeout=240)  # the test's time limit

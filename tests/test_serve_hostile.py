@@ -20,6 +20,7 @@ import pytest
 import torch
 from fixtures_data import camera, scene_observation
 from fixtures_models import tiny_model
+from fixtures_processes import running, stop
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
@@ -310,19 +311,6 @@ def test_decoding_a_max_size_hostile_message_stays_within_a_memory_bound(kind, o
 # ----------------------------------------------------------------------------------------------
 # Over a real socket: auth headers, preparation outside inference, batching
 # ----------------------------------------------------------------------------------------------
-
-
-def running(srv: PolicyServer):
-    srv.start()
-    thread = threading.Thread(target=srv.serve_forever, daemon=True)
-    thread.start()
-    return srv, thread
-
-
-def stop(srv: PolicyServer, thread: threading.Thread) -> None:
-    srv.shutdown()
-    thread.join(timeout=10)
-    assert not thread.is_alive()
 
 
 def test_repeated_authorization_headers_get_401(policy):

@@ -7,7 +7,6 @@ equal to the native protocol's answer, refusals as a text frame then a close, ``
 from __future__ import annotations
 
 import http.client
-import threading
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 
@@ -16,6 +15,7 @@ import numpy as np
 import pytest
 from fixtures_data import scene_observation
 from fixtures_models import tiny_model
+from fixtures_processes import running, stop
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
@@ -98,19 +98,6 @@ def observation_map(obs: Observation, instruction_key: str = "prompt") -> dict:
 @pytest.fixture(scope="module")
 def policy():
     return Act3DPolicy(tiny_model(CAMERAS, SIZE))
-
-
-def running(srv: PolicyServer):
-    srv.start()
-    thread = threading.Thread(target=srv.serve_forever, daemon=True)
-    thread.start()
-    return srv, thread
-
-
-def stop(srv: PolicyServer, thread: threading.Thread) -> None:
-    srv.shutdown()
-    thread.join(timeout=10)
-    assert not thread.is_alive()
 
 
 @pytest.fixture(scope="module")

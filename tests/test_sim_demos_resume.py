@@ -18,6 +18,8 @@ import pytest
 pytest.importorskip("mujoco")
 pytest.importorskip("h5py")
 
+from fixtures_processes import pool_workers  # noqa: E402
+
 import act3d.sim.runner.expert_demos as expert_demos  # noqa: E402
 from act3d.cli import main  # noqa: E402
 from act3d.data.file_check import validate_file  # noqa: E402
@@ -130,22 +132,6 @@ def _wait_for_size(path: Path, size: int, proc: subprocess.Popen, limit_s: float
         time.sleep(0.02)
 
 
-def _pool_workers(pid: int) -> list[int]:
-    """Process ids of the multiprocessing (spawn) workers whose parent is ``pid``."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmdline = (entry / "cmdline").read_bytes()
-        except (OSError, IndexError, ValueError):
-            continue
-        if ppid == pid and b"spawn_main" in cmdline:
-            found.append(int(entry.name))
-    return found
-
-
 DEMO_BYTES = 30_000  # the empty file with its record is ~8 KB; a 32 px reach_target demo adds ~65 KB
 
 
@@ -179,7 +165,7 @@ def test_a_worker_killed_mid_recording_costs_nothing_but_time(whole, tmp_path):
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait_for_size(out, DEMO_BYTES, proc)
-        victims = _pool_workers(proc.pid)
+        victims = pool_workers(proc.pid)
         assert len(victims) == 2, victims
         os.kill(victims[0], signal.SIGKILL)
         _, err = proc.communicate(timeout=180)  # the test's time limit
