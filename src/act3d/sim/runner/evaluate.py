@@ -74,9 +74,9 @@ def _policy_for(worker: Worker, env):
     p = worker.settings.policy
     if hasattr(p, "predict"):
         return p
-    cache = worker.task_cache(env.task_name)
-    if cache.get("env") is not env:
-        cache.update(env=env, policy=p(env))
+    cache = worker.task_cache(env.task_name)  # emptied when the environment is closed
+    if "policy" not in cache:
+        cache["policy"] = p(env)
     return cache["policy"]
 
 

@@ -2,7 +2,7 @@
 for every job, in order. Each process holds one :class:`Worker`: the settings of the call it was started for
 (any picklable object, e.g. the evaluation's :class:`act3d.sim.runner.evaluate.EpisodeSettings`), at most
 :data:`MAX_ENVS` :class:`SimEnv` (one per task, the least recently used closed first; a model compiles once per
-process and task, and jobs come grouped by task) and a per-process cache.
+process and task, and jobs come grouped by task) and a cache per environment (:meth:`Worker.task_cache`).
 
 Worker processes split the CPU cores between them: each gets ``cores // workers`` torch threads and
 as many Mesa (llvmpipe) render threads, unless ``LP_NUM_THREADS`` is already set. Without this, two
@@ -67,16 +67,14 @@ PIPE_RESULT_BYTES = 2048
 
 class Worker:
     """What one worker process holds for a :func:`run_jobs` call: ``settings`` (as passed), its environments
-    (:meth:`env`, one per task, built with ``config``, at most ``max_envs`` of them), ``cache``, a dict the job
-    function may keep per-process state in, and :meth:`task_cache`, a dict per task that goes with the task's
-    environment (e.g. a policy built for that environment)."""
+    (:meth:`env`, one per task, built with ``config``, at most ``max_envs`` of them) and :meth:`task_cache`, a dict
+    per task that goes with the task's environment (e.g. a policy built for that environment)."""
 
     def __init__(self, config: EnvConfig, settings: Any, max_envs: int | None = None):
         max_envs = MAX_ENVS if max_envs is None else max_envs
         if max_envs < 1:
             raise ConfigError(f"max_envs must be >= 1, got {max_envs}")
         self.config, self.settings, self.max_envs = config, settings, max_envs
-        self.cache: dict = {}
         self._envs: dict[str, SimEnv] = {}  # least recently used first
         self._task_caches: dict[str, dict] = {}
 
